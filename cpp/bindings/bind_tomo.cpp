@@ -1,0 +1,247 @@
+// pybind11 glue for the tomography kernels: the only place where tomo code meets Python.
+// Inputs are validated by python/grainlab/tomo (shapes, dtypes, finiteness); here arrays are
+// only required to be C-contiguous of the right dtype (noconvert: no silent copies or casts),
+// and the GIL is released around every kernel.
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include <string>
+#include <vector>
+
+#include "grainlab/tomo/grain_projector.hpp"
+#include "grainlab/tomo/projector.hpp"
+#include "grainlab/tomo/ray_walk.hpp"
+
+namespace py = pybind11;
+using grainlab::index_t;
+using namespace grainlab::tomo;
+
+namespace {
+
+template <class T>
+using carray = py::array_t<T, py::array::c_style>;
+
+Method parse_method(const std::string& name) {
+  if (name == "jacobs") return Method::jacobs;
+  if (name == "siddon") return Method::siddon;
+  if (name == "naive") return Method::naive;
+  throw std::invalid_argument("unknown radiological-path method '" + name + "'");
+}
+
+// Holds the arrays of a grainlab.tomo.VectorGeometry alive while a kernel reads them.
+template <int D>
+struct BoundGeometry {
+  carray<double> src_or_dir, det_center, det_u, det_v;
+  DetectorGeometry<D> view;
+
+  explicit BoundGeometry(const py::object& vg) {
+    view.cone = vg.attr("is_cone").template cast<bool>();
+    src_or_dir = vg.attr(view.cone ? "source" : "ray_direction").template cast<carray<double>>();
+    det_center = vg.attr("det_center").template cast<carray<double>>();
+    det_u = vg.attr("det_u").template cast<carray<double>>();
+    const auto shape = vg.attr("detector_shape").template cast<std::vector<index_t>>();
+    view.n_angles = det_center.shape(0);
+    if (det_center.ndim() != 2 || det_center.shape(1) != D)
+      throw std::invalid_argument("geometry dimension does not match the volume dimension");
+    if constexpr (D == 3) {
+      det_v = vg.attr("det_v").template cast<carray<double>>();
+      view.rows = shape.at(0);
+      view.cols = shape.at(1);
+      view.det_v = det_v.data();
+    } else {
+      view.rows = 1;
+      view.cols = shape.at(0);
+    }
+    view.source_or_direction = src_or_dir.data();
+    view.det_center = det_center.data();
+    view.det_u = det_u.data();
+  }
+  std::vector<py::ssize_t> projection_shape() const {
+    if constexpr (D == 3) return {view.n_angles, view.rows, view.cols};
+    return {view.n_angles, view.cols};
+  }
+};
+
+template <int D>
+VoxelGrid<D> make_grid(const std::vector<index_t>& shape_zyx, const std::vector<double>& h_xyz,
+                       const std::vector<double>& first_centre_xyz) {
+  if (shape_zyx.size() != D || h_xyz.size() != D || first_centre_xyz.size() != D)
+    throw std::invalid_argument("grid description has the wrong dimension");
+  std::vector<index_t> n_xyz(shape_zyx.rbegin(), shape_zyx.rend());
+  return VoxelGrid<D>::make(n_xyz.data(), h_xyz.data(), first_centre_xyz.data());
+}
+
+template <int D, class T>
+py::tuple project_volume_d(const carray<T>& mu, const std::vector<double>& h, const std::vector<double>& first,
+                           const py::object& geometry, const std::string& method, int subrays) {
+  const std::vector<index_t> shape(mu.shape(), mu.shape() + mu.ndim());
+  const VoxelGrid<D> grid = make_grid<D>(shape, h, first);
+  BoundGeometry<D> geo(geometry);
+  const Method m = parse_method(method);
+  carray<T> out(geo.projection_shape());
+  index_t hits;
+  {
+    py::gil_scoped_release release;
+    hits = project_volume<D, T>(mu.data(), grid, geo.view, m, subrays, out.mutable_data());
+  }
+  return py::make_tuple(out, hits);
+}
+
+template <class T>
+py::tuple project_volume_py(const carray<T>& mu, const std::vector<double>& h, const std::vector<double>& first,
+                            const py::object& geometry, const std::string& method, int subrays) {
+  if (mu.ndim() == 3) return project_volume_d<3, T>(mu, h, first, geometry, method, subrays);
+  if (mu.ndim() == 2) return project_volume_d<2, T>(mu, h, first, geometry, method, subrays);
+  throw std::invalid_argument("volume must be 2D or 3D");
+}
+
+template <int D, class T>
+carray<T> backproject_d(const carray<T>& sino, const std::vector<index_t>& shape, const std::vector<double>& h,
+                        const std::vector<double>& first, const py::object& geometry, const std::string& method) {
+  const VoxelGrid<D> grid = make_grid<D>(shape, h, first);
+  BoundGeometry<D> geo(geometry);
+  const Method m = parse_method(method);
+  carray<T> out(std::vector<py::ssize_t>(shape.begin(), shape.end()));
+  {
+    py::gil_scoped_release release;
+    backproject_volume<D, T>(sino.data(), grid, geo.view, m, out.mutable_data());
+  }
+  return out;
+}
+
+template <class T>
+carray<T> backproject_py(const carray<T>& sino, const std::vector<index_t>& shape, const std::vector<double>& h,
+                         const std::vector<double>& first, const py::object& geometry, const std::string& method) {
+  if (shape.size() == 3) return backproject_d<3, T>(sino, shape, h, first, geometry, method);
+  if (shape.size() == 2) return backproject_d<2, T>(sino, shape, h, first, geometry, method);
+  throw std::invalid_argument("volume must be 2D or 3D");
+}
+
+// Grain sets cross as flat arrays (see grainlab.ddpc.GrainSet._kernel_args).
+template <int D, class T>
+struct BoundGrains {
+  GrainSetView<D, T> view;
+  BoundGrains(const carray<T>& data, const carray<index_t>& offsets, const carray<index_t>& shapes_xyz,
+              const carray<double>& first_centres, const carray<double>& centres, const std::vector<double>& h) {
+    view.n_grains = shapes_xyz.shape(0);
+    if (shapes_xyz.ndim() != 2 || shapes_xyz.shape(1) != D || offsets.shape(0) != view.n_grains + 1 ||
+        first_centres.shape(0) != view.n_grains || centres.shape(0) != view.n_grains || h.size() != D)
+      throw std::invalid_argument("inconsistent grain-set arrays");
+    view.data = data.data();
+    view.offsets = offsets.data();
+    view.shapes = shapes_xyz.data();
+    view.first_centres = first_centres.data();
+    view.centres = centres.data();
+    for (int c = 0; c < D; ++c) view.h(c) = h[c];
+  }
+};
+
+carray<index_t> footprints_to_array(const std::vector<Footprint>& fp, index_t n_grains, index_t n_angles) {
+  carray<index_t> out({n_grains, n_angles, index_t{4}});
+  index_t* p = out.mutable_data();
+  for (const Footprint& f : fp) {
+    *p++ = f.row0;
+    *p++ = f.row1;
+    *p++ = f.col0;
+    *p++ = f.col1;
+  }
+  return out;
+}
+
+template <int D, class T>
+py::tuple project_grains_d(const carray<T>& data, const carray<index_t>& offsets, const carray<index_t>& shapes,
+                           const carray<double>& first_centres, const carray<double>& centres,
+                           const std::vector<double>& h, const carray<double>& q, const py::object& geometry,
+                           const std::string& method, int subrays) {
+  BoundGrains<D, T> gs(data, offsets, shapes, first_centres, centres, h);
+  if (q.ndim() != 2 || q.shape(0) != gs.view.n_grains || q.shape(1) != kGrainDofs<D>)
+    throw std::invalid_argument("q has the wrong shape");
+  BoundGeometry<D> geo(geometry);
+  const Method m = parse_method(method);
+  carray<T> out(geo.projection_shape());
+  std::vector<Footprint> fp;
+  {
+    py::gil_scoped_release release;
+    project_grains<D, T>(gs.view, q.data(), geo.view, m, subrays, out.mutable_data(), &fp);
+  }
+  return py::make_tuple(out, footprints_to_array(fp, gs.view.n_grains, geo.view.n_angles));
+}
+
+template <class T>
+py::tuple project_grains_py(const carray<T>& data, const carray<index_t>& offsets, const carray<index_t>& shapes,
+                            const carray<double>& first_centres, const carray<double>& centres,
+                            const std::vector<double>& h, const carray<double>& q, const py::object& geometry,
+                            const std::string& method, int subrays) {
+  if (shapes.ndim() == 2 && shapes.shape(1) == 3)
+    return project_grains_d<3, T>(data, offsets, shapes, first_centres, centres, h, q, geometry, method, subrays);
+  if (shapes.ndim() == 2 && shapes.shape(1) == 2)
+    return project_grains_d<2, T>(data, offsets, shapes, first_centres, centres, h, q, geometry, method, subrays);
+  throw std::invalid_argument("grain shapes must be (n, 2) or (n, 3)");
+}
+
+template <int D>
+carray<index_t> footprints_d(const carray<index_t>& shapes, const carray<double>& first_centres,
+                             const carray<double>& centres, const std::vector<double>& h, const carray<double>& q,
+                             const py::object& geometry) {
+  const index_t n = shapes.shape(0);
+  carray<index_t> offsets(std::vector<py::ssize_t>{n + 1});
+  std::fill(offsets.mutable_data(), offsets.mutable_data() + n + 1, 0);
+  carray<double> no_data(std::vector<py::ssize_t>{0});
+  BoundGrains<D, double> gs(no_data, offsets, shapes, first_centres, centres, h);
+  if (q.ndim() != 2 || q.shape(0) != n || q.shape(1) != kGrainDofs<D>) throw std::invalid_argument("q has the wrong shape");
+  BoundGeometry<D> geo(geometry);
+  std::vector<Footprint> fp;
+  {
+    py::gil_scoped_release release;
+    fp = grain_footprints<D, double>(gs.view, grain_motions(gs.view, q.data()), geo.view);
+  }
+  return footprints_to_array(fp, n, geo.view.n_angles);
+}
+
+carray<index_t> footprints_py(const carray<index_t>& shapes, const carray<double>& first_centres,
+                              const carray<double>& centres, const std::vector<double>& h, const carray<double>& q,
+                              const py::object& geometry) {
+  if (shapes.ndim() == 2 && shapes.shape(1) == 3) return footprints_d<3>(shapes, first_centres, centres, h, q, geometry);
+  if (shapes.ndim() == 2 && shapes.shape(1) == 2) return footprints_d<2>(shapes, first_centres, centres, h, q, geometry);
+  throw std::invalid_argument("grain shapes must be (n, 2) or (n, 3)");
+}
+
+py::tuple chord_2d_py(const carray<double>& r, const carray<double>& alpha, double l) {
+  if (r.size() != alpha.size()) throw std::invalid_argument("r and alpha must have the same size");
+  std::vector<py::ssize_t> shape(r.shape(), r.shape() + r.ndim());
+  carray<double> c(shape), dr(shape), da(shape);
+  for (py::ssize_t k = 0; k < r.size(); ++k) {
+    const Chord ch = chord_2d(r.data()[k], alpha.data()[k], l);
+    c.mutable_data()[k] = ch.value;
+    dr.mutable_data()[k] = ch.d_r;
+    da.mutable_data()[k] = ch.d_alpha;
+  }
+  return py::make_tuple(c, dr, da);
+}
+
+template <class T>
+void def_typed(py::module_& m) {
+  m.def("project_volume", &project_volume_py<T>, py::arg("mu").noconvert(), py::arg("voxel_size"),
+        py::arg("first_centre"), py::arg("geometry"), py::arg("method"), py::arg("subrays"),
+        "Forward projection of a volume; returns (projections, number of rays meeting the volume).");
+  m.def("backproject_volume", &backproject_py<T>, py::arg("sino").noconvert(), py::arg("shape"),
+        py::arg("voxel_size"), py::arg("first_centre"), py::arg("geometry"), py::arg("method"),
+        "Exact adjoint of project_volume (lumped beam).");
+  m.def("project_grains", &project_grains_py<T>, py::arg("data").noconvert(), py::arg("offsets"),
+        py::arg("shapes"), py::arg("first_centres"), py::arg("centres"), py::arg("voxel_size"), py::arg("q"),
+        py::arg("geometry"), py::arg("method"), py::arg("subrays"),
+        "Per-grain Lagrangian projection; returns (projections, footprints).");
+}
+
+}  // namespace
+
+void bind_tomo(py::module_& m) {
+  def_typed<float>(m);
+  def_typed<double>(m);
+  m.def("grain_footprints", &footprints_py, py::arg("shapes"), py::arg("first_centres"), py::arg("centres"),
+        py::arg("voxel_size"), py::arg("q"), py::arg("geometry"),
+        "Pixel rectangles [row0, row1, col0, col1) of each moved grain, shape (n_grains, n_angles, 4).");
+  m.def("chord_2d", &chord_2d_py, py::arg("r"), py::arg("alpha"), py::arg("l"),
+        "Naive chord C(r, alpha) of a square voxel (2.19) and its derivatives (dC/dr, dC/dalpha).");
+}

@@ -1,0 +1,160 @@
+// Voxel grids, detectors and rays in the sample frame (thesis sec. 2.3-2.4).
+//
+// A grid stores voxels with x fastest: the NumPy array [z, y, x] (3D) or [z, x] (2D) is read
+// with axis 0 of the kernel = x.  Points are (x, y, z) in 3D and (x, z) in 2D.  The detector
+// is described per angle by vectors already expressed in the sample frame (Python applies
+// R_theta^T, eq. (2.8)), so ideal and calibrated geometries use the same kernels.
+#pragma once
+
+#include <array>
+#include <cmath>
+
+#include "grainlab/common/types.hpp"
+
+namespace grainlab::tomo {
+
+template <int D>
+struct VoxelGrid {
+  std::array<index_t, D> n{};       // voxels per axis, axis 0 = x
+  std::array<index_t, D> stride{};  // linear-index step per axis (x fastest)
+  Vec<D> h;                         // voxel size per axis
+  Vec<D> lower;                     // lower corner of the grid box
+
+  // n_xyz: voxel counts in (x, [y,] z) order; first_centre: centre of voxel 0.
+  static VoxelGrid make(const index_t* n_xyz, const double* h_xyz, const double* first_centre) {
+    VoxelGrid g;
+    index_t s = 1;
+    for (int c = 0; c < D; ++c) {
+      g.n[c] = n_xyz[c];
+      g.stride[c] = s;
+      s *= n_xyz[c];
+      g.h(c) = h_xyz[c];
+      g.lower(c) = first_centre[c] - 0.5 * h_xyz[c];
+    }
+    return g;
+  }
+  index_t size() const {
+    index_t s = 1;
+    for (int c = 0; c < D; ++c) s *= n[c];
+    return s;
+  }
+  Vec<D> upper() const {
+    Vec<D> u;
+    for (int c = 0; c < D; ++c) u(c) = lower(c) + static_cast<double>(n[c]) * h(c);
+    return u;
+  }
+};
+
+// origin + t * dir for t in [t_lo, t_hi]; dir is a unit vector so t is arc length and the
+// radiological path is a plain sum of mu times segment lengths (2.17).
+template <int D>
+struct Ray {
+  Vec<D> origin;
+  Vec<D> dir;
+  double t_lo;
+  double t_hi;
+};
+
+template <int D>
+struct DetectorGeometry {
+  bool cone = false;          // cone/fan beam (point source) or parallel beam
+  index_t n_angles = 0;
+  index_t rows = 1;           // 1 in 2D
+  index_t cols = 0;
+  const double* source_or_direction = nullptr;  // n_angles x D
+  const double* det_center = nullptr;           // n_angles x D
+  const double* det_u = nullptr;                // n_angles x D, column step
+  const double* det_v = nullptr;                // n_angles x D, row step (3D only)
+
+  Vec<D> vec(const double* base, index_t a) const {
+    return Eigen::Map<const Vec<D>>(base + a * D);
+  }
+
+  // Detector point at fractional pixel indices (row, col); pixel (i, j) is centred at
+  // det_center + (j - (cols-1)/2) det_u + (i - (rows-1)/2) det_v.
+  Vec<D> pixel_point(index_t a, double row, double col) const {
+    Vec<D> p = vec(det_center, a) + (col - 0.5 * static_cast<double>(cols - 1)) * vec(det_u, a);
+    if constexpr (D == 3) p += (row - 0.5 * static_cast<double>(rows - 1)) * vec(det_v, a);
+    return p;
+  }
+
+  // Parallel beam: the full line through the pixel.  Cone beam: the segment from the source
+  // to the pixel (the detector bounds the physical ray).
+  Ray<D> ray(index_t a, double row, double col) const {
+    const Vec<D> p = pixel_point(a, row, col);
+    Ray<D> r;
+    if (cone) {
+      r.origin = vec(source_or_direction, a);
+      Vec<D> v = p - r.origin;
+      const double len = v.norm();
+      r.dir = v / len;
+      r.t_lo = 0.0;
+      r.t_hi = len;
+    } else {
+      r.origin = p;
+      r.dir = vec(source_or_direction, a);
+      r.t_lo = -kInf;
+      r.t_hi = kInf;
+    }
+    return r;
+  }
+
+  // Unit normal of the detector line/plane.
+  Vec<D> normal(index_t a) const {
+    Vec<D> nrm;
+    if constexpr (D == 3) {
+      nrm = Vec<3>(vec(det_u, a)).cross(Vec<3>(vec(det_v, a)));
+    } else {
+      const Vec<2> u = vec(det_u, a);
+      nrm << -u(1), u(0);
+    }
+    return nrm.normalized();
+  }
+
+  // Fractional (row, col) of a detector point p (inverse of pixel_point); det_u and det_v
+  // need not be orthogonal, so solve the 2 x 2 Gram system.
+  void point_to_pixel(index_t a, const Vec<D>& p, double& row, double& col) const {
+    const Vec<D> u = vec(det_u, a);
+    const Vec<D> w = p - vec(det_center, a);
+    if constexpr (D == 3) {
+      const Vec<D> v = vec(det_v, a);
+      const double uu = u.dot(u), uv = u.dot(v), vv = v.dot(v);
+      const double wu = w.dot(u), wv = w.dot(v);
+      const double det = uu * vv - uv * uv;
+      col = (wu * vv - wv * uv) / det + 0.5 * static_cast<double>(cols - 1);
+      row = (wv * uu - wu * uv) / det + 0.5 * static_cast<double>(rows - 1);
+    } else {
+      col = w.dot(u) / u.dot(u) + 0.5 * static_cast<double>(cols - 1);
+      row = 0.0;
+    }
+  }
+};
+
+// Slab clipping of the ray's [t_lo, t_hi] to an axis-aligned box.  A direction component of
+// exactly zero means the ray runs inside or outside that slab for all t.
+template <int D>
+inline bool clip_to_box(const Vec<D>& o, const Vec<D>& d, const Vec<D>& lo, const Vec<D>& hi,
+                        double& t0, double& t1) {
+  for (int c = 0; c < D; ++c) {
+    if (d(c) != 0.0) {
+      const double inv = 1.0 / d(c);
+      double ta = (lo(c) - o(c)) * inv;
+      double tb = (hi(c) - o(c)) * inv;
+      if (ta > tb) std::swap(ta, tb);
+      t0 = std::max(t0, ta);
+      t1 = std::min(t1, tb);
+    } else if (o(c) < lo(c) || o(c) > hi(c)) {
+      return false;
+    }
+  }
+  return t1 > t0;
+}
+
+template <int D>
+inline bool point_in_box(const Vec<D>& p, const Vec<D>& lo, const Vec<D>& hi) {
+  for (int c = 0; c < D; ++c)
+    if (p(c) < lo(c) || p(c) > hi(c)) return false;
+  return true;
+}
+
+}  // namespace grainlab::tomo

@@ -1,0 +1,290 @@
+// Radiological-path traversals (thesis sec. 2.4, Table 2.1).
+//
+// Each traversal enumerates the voxels a ray crosses together with the chord length inside
+// each one and hands them to a *policy*: `policy(linear_voxel_index, length)`.  The forward
+// projector accumulates mu * length, the back-projector scatters value * length, so the
+// forward operator and its adjoint are the very same traversal and cannot drift apart
+// (the SART system matrix of (2.38) is exactly the forward model).
+//
+//   * Jacobs (default): incremental plane crossings [Jacobs et al. 1998].  From the entry
+//     voxel, the next crossing parameter of each axis is kept; the smallest one is taken and
+//     advanced by h_c / |d_c|.  The number of crossings per axis is known from the entry and
+//     exit voxels, which makes the loop branch-light and its termination independent of
+//     round-off in the crossing parameters.
+//   * Siddon (2.25)-(2.29): all plane crossings are computed, sorted, and the voxel of each
+//     segment is found from its midpoint.  Kept for the Table 2.1 comparison and as an
+//     independent check of Jacobs.
+//   * Naive (2D, (2.19)-(2.24)): the closed-form chord C(r, alpha) of a square voxel, summed
+//     over the voxels of each grid column (or row) that the line can touch.  Its analytic
+//     gradient is what the thesis uses to study singularities of the projection model.
+#pragma once
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <stdexcept>
+#include <vector>
+
+#include "grainlab/tomo/geometry.hpp"
+
+namespace grainlab::tomo {
+
+namespace detail {
+template <int D>
+inline index_t voxel_along(const VoxelGrid<D>& g, int c, double x) {
+  const double f = std::floor((x - g.lower(c)) / g.h(c));
+  if (!(f >= 0.0)) return 0;  // also catches NaN
+  const index_t i = static_cast<index_t>(f);
+  return i < g.n[c] ? i : g.n[c] - 1;
+}
+}  // namespace detail
+
+// ---- Jacobs ------------------------------------------------------------------------------
+template <int D, class Policy>
+inline void walk_jacobs(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy) {
+  double t0 = ray.t_lo, t1 = ray.t_hi;
+  if (!clip_to_box<D>(ray.origin, ray.dir, g.lower, g.upper(), t0, t1)) return;
+
+  std::array<double, D> t_next, dt;
+  std::array<index_t, D> step, remaining;
+  index_t lin = 0;
+  for (int c = 0; c < D; ++c) {
+    const double d = ray.dir(c);
+    // Entry and exit voxels are found by clamped floors; a ray entering exactly on an inner
+    // plane then produces one zero-length segment, which is harmless.
+    const index_t i_in = detail::voxel_along(g, c, ray.origin(c) + t0 * d);
+    const index_t i_out = detail::voxel_along(g, c, ray.origin(c) + t1 * d);
+    lin += i_in * g.stride[c];
+    if (d > 0.0) {
+      step[c] = g.stride[c];
+      remaining[c] = i_out - i_in;
+      t_next[c] = (g.lower(c) + static_cast<double>(i_in + 1) * g.h(c) - ray.origin(c)) / d;
+      dt[c] = g.h(c) / d;
+    } else if (d < 0.0) {
+      step[c] = -g.stride[c];
+      remaining[c] = i_in - i_out;
+      t_next[c] = (g.lower(c) + static_cast<double>(i_in) * g.h(c) - ray.origin(c)) / d;
+      dt[c] = -g.h(c) / d;
+    } else {
+      step[c] = 0;
+      remaining[c] = 0;
+      dt[c] = 0.0;
+    }
+    if (remaining[c] <= 0) {
+      remaining[c] = 0;
+      t_next[c] = kInf;
+    }
+  }
+
+  // The crossing parameters live in scalars, not an array indexed by the chosen axis: an
+  // indexed store followed by a dependent load would put store-to-load forwarding on the
+  // loop-carried path of every voxel.  The axis choice is a branch; for the near-axial rays
+  // of cone-beam scans it is almost always the same axis and predicts well.
+  double t = t0;
+  double tx = t_next[0], ty = t_next[1];
+  index_t rx = remaining[0], ry = remaining[1];
+  const double dtx = dt[0], dty = dt[1];
+  const index_t sx = step[0], sy = step[1];
+  if constexpr (D == 3) {
+    double tz = t_next[2];
+    index_t rz = remaining[2];
+    const double dtz = dt[2];
+    const index_t sz = step[2];
+    for (index_t k = rx + ry + rz; k > 0; --k) {
+      if (tx <= ty && tx <= tz) {
+        policy(lin, tx - t);
+        t = tx;
+        lin += sx;
+        tx = (--rx == 0) ? kInf : tx + dtx;
+      } else if (ty <= tz) {
+        policy(lin, ty - t);
+        t = ty;
+        lin += sy;
+        ty = (--ry == 0) ? kInf : ty + dty;
+      } else {
+        policy(lin, tz - t);
+        t = tz;
+        lin += sz;
+        tz = (--rz == 0) ? kInf : tz + dtz;
+      }
+    }
+  } else {
+    for (index_t k = rx + ry; k > 0; --k) {
+      if (tx <= ty) {
+        policy(lin, tx - t);
+        t = tx;
+        lin += sx;
+        tx = (--rx == 0) ? kInf : tx + dtx;
+      } else {
+        policy(lin, ty - t);
+        t = ty;
+        lin += sy;
+        ty = (--ry == 0) ? kInf : ty + dty;
+      }
+    }
+  }
+  policy(lin, t1 - t);
+}
+
+// ---- Siddon ------------------------------------------------------------------------------
+template <int D, class Policy>
+inline void walk_siddon(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy,
+                        std::vector<double>& alphas) {
+  double t0 = ray.t_lo, t1 = ray.t_hi;
+  if (!clip_to_box<D>(ray.origin, ray.dir, g.lower, g.upper(), t0, t1)) return;
+  alphas.clear();
+  alphas.push_back(t0);
+  for (int c = 0; c < D; ++c) {
+    const double d = ray.dir(c);
+    if (d == 0.0) continue;
+    // Planes X_k = lower + k h (2.26)-(2.27) strictly inside (t0, t1).
+    const double xa = ray.origin(c) + t0 * d, xb = ray.origin(c) + t1 * d;
+    const double lo = std::min(xa, xb), hi = std::max(xa, xb);
+    const index_t k0 = static_cast<index_t>(std::floor((lo - g.lower(c)) / g.h(c))) + 1;
+    const index_t k1 = static_cast<index_t>(std::ceil((hi - g.lower(c)) / g.h(c))) - 1;
+    for (index_t k = std::max<index_t>(k0, 1); k <= std::min<index_t>(k1, g.n[c] - 1); ++k) {
+      const double t = (g.lower(c) + static_cast<double>(k) * g.h(c) - ray.origin(c)) / d;
+      if (t > t0 && t < t1) alphas.push_back(t);
+    }
+  }
+  alphas.push_back(t1);
+  std::sort(alphas.begin(), alphas.end());
+  for (std::size_t s = 0; s + 1 < alphas.size(); ++s) {
+    const double len = alphas[s + 1] - alphas[s];
+    if (len <= 0.0) continue;
+    const double tm = 0.5 * (alphas[s] + alphas[s + 1]);  // midpoint voxel search (2.29)
+    index_t lin = 0;
+    for (int c = 0; c < D; ++c) lin += detail::voxel_along(g, c, ray.origin(c) + tm * ray.dir(c)) * g.stride[c];
+    policy(lin, len);
+  }
+}
+
+// ---- Naive chord (2D) --------------------------------------------------------------------
+struct Chord {
+  double value;       // C(r, alpha), eq. (2.19)
+  double d_r;         // dC/dr
+  double d_alpha;     // dC/dalpha
+};
+
+// Chord of a square voxel of side l cut by a line at distance r >= 0 from the voxel centre
+// and at angle alpha to the grid's x axis, eqs. (2.19)-(2.22).  alpha is folded into
+// [0, pi/2) by the square's pi/2 rotational symmetry; beta (2.22) uses its diagonal symmetry.
+// The derivatives are one-sided where C is not differentiable (r = r_m, r = r_M and
+// alpha = pi/4 (mod pi/2), the kinks discussed in sec. 2.4/2.5): the branch selected by the
+// strict inequalities below is differentiated.
+inline Chord chord_2d(double r, double alpha, double l) {
+  constexpr double kQuarter = 0.78539816339744830962;  // pi/4
+  constexpr double kHalf = 1.57079632679489661923;     // pi/2
+  double a = std::fmod(alpha, kHalf);
+  if (a < 0.0) a += kHalf;
+  const double sign = (a < kQuarter) ? 1.0 : -1.0;  // d beta / d alpha
+  const double beta = kQuarter - std::abs(kQuarter - a);
+  const double cb = std::cos(beta), sb = std::sin(beta);
+  const double r_max = 0.5 * l * (cb + sb);  // (2.20)
+  const double r_min = 0.5 * l * (cb - sb);  // (2.21)
+  if (r >= r_max) return {0.0, 0.0, 0.0};
+  if (r < r_min) {
+    // C = l / cos(beta)
+    return {l / cb, 0.0, sign * l * sb / (cb * cb)};
+  }
+  const double cs = cb * sb;
+  const double value = (r_max - r) / cs;
+  const double d_rmax = 0.5 * l * (cb - sb);  // d r_M / d beta
+  const double d_cs = cb * cb - sb * sb;      // d (cos sin) / d beta
+  const double d_beta = (d_rmax * cs - (r_max - r) * d_cs) / (cs * cs);
+  return {value, -1.0 / cs, sign * d_beta};
+}
+
+template <class Policy>
+inline void walk_naive(const Ray<2>& ray, const VoxelGrid<2>& g, Policy& policy) {
+  double t0 = ray.t_lo, t1 = ray.t_hi;
+  if (!clip_to_box<2>(ray.origin, ray.dir, g.lower, g.upper(), t0, t1)) return;
+  const double l = g.h(0);
+  const Vec<2> nrm(-ray.dir(1), ray.dir(0));  // unit normal of the line
+  const double alpha = std::atan2(std::abs(ray.dir(1)), std::abs(ray.dir(0)));
+  // Sweep the grid lines along the axis the ray is most aligned with ("major"); in each line
+  // the ray can only touch the voxels spanned by its extent across that line.
+  const int major = std::abs(ray.dir(0)) >= std::abs(ray.dir(1)) ? 0 : 1;
+  const int minor = 1 - major;
+  const double xa = ray.origin(major) + t0 * ray.dir(major);
+  const double xb = ray.origin(major) + t1 * ray.dir(major);
+  const index_t i_lo = detail::voxel_along(g, major, std::min(xa, xb));
+  const index_t i_hi = detail::voxel_along(g, major, std::max(xa, xb));
+  if (ray.dir(minor) == 0.0) {
+    // Grid-aligned line: (2.19) gives 0 to both voxels when it runs exactly on a voxel face
+    // (r = r_M = l/2); assign it to the voxel above, the floor convention of the other walks.
+    const index_t k = detail::voxel_along(g, minor, ray.origin(minor));
+    for (index_t i = i_lo; i <= i_hi; ++i) policy(i * g.stride[major] + k * g.stride[minor], l);
+    return;
+  }
+  const double slope = ray.dir(minor) / ray.dir(major);
+  for (index_t i = i_lo; i <= i_hi; ++i) {
+    const double x_lo = std::max(std::min(xa, xb), g.lower(major) + static_cast<double>(i) * l);
+    const double x_hi = std::min(std::max(xa, xb), g.lower(major) + static_cast<double>(i + 1) * l);
+    const double za = ray.origin(minor) + (x_lo - ray.origin(major)) * slope;
+    const double zb = ray.origin(minor) + (x_hi - ray.origin(major)) * slope;
+    const index_t k_lo = detail::voxel_along(g, minor, std::min(za, zb));
+    const index_t k_hi = detail::voxel_along(g, minor, std::max(za, zb));
+    for (index_t k = k_lo; k <= k_hi; ++k) {
+      Vec<2> centre;
+      centre(major) = g.lower(major) + (static_cast<double>(i) + 0.5) * l;
+      centre(minor) = g.lower(minor) + (static_cast<double>(k) + 0.5) * l;
+      const double r = std::abs(nrm.dot(centre - ray.origin));  // (2.23)
+      const double c = chord_2d(r, alpha, l).value;
+      if (c > 0.0) policy(i * g.stride[major] + k * g.stride[minor], c);
+    }
+  }
+}
+
+// ---- Method selection --------------------------------------------------------------------
+// Small function objects so projector loops are templated on the traversal; each thread owns
+// one (Siddon keeps its crossing buffer there).
+struct JacobsWalk {
+  template <int D, class Policy>
+  void operator()(const Ray<D>& r, const VoxelGrid<D>& g, Policy& p) { walk_jacobs<D>(r, g, p); }
+};
+
+struct SiddonWalk {
+  std::vector<double> alphas;
+  template <int D, class Policy>
+  void operator()(const Ray<D>& r, const VoxelGrid<D>& g, Policy& p) { walk_siddon<D>(r, g, p, alphas); }
+};
+
+struct NaiveWalk {
+  template <int D, class Policy>
+  void operator()(const Ray<D>& r, const VoxelGrid<D>& g, Policy& p) {
+    if constexpr (D == 2) {
+      walk_naive(r, g, p);
+    } else {
+      throw std::invalid_argument("the naive chord algorithm is 2D only");
+    }
+  }
+};
+
+enum class Method { jacobs, siddon, naive };
+
+// Calls f(walk) with the traversal object for `method`, so callers write their loop once.
+template <class F>
+inline void with_walk(Method method, F&& f) {
+  switch (method) {
+    case Method::jacobs: f(JacobsWalk{}); break;
+    case Method::siddon: f(SiddonWalk{}); break;
+    case Method::naive: f(NaiveWalk{}); break;
+  }
+}
+
+// ---- Policies ----------------------------------------------------------------------------
+template <class T>
+struct ForwardPolicy {
+  const T* mu;
+  double sum = 0.0;
+  void operator()(index_t voxel, double length) { sum += static_cast<double>(mu[voxel]) * length; }
+};
+
+struct AdjointPolicy {
+  double* out;
+  double value = 0.0;
+  void operator()(index_t voxel, double length) { out[voxel] += value * length; }
+};
+
+}  // namespace grainlab::tomo

@@ -1,0 +1,221 @@
+"""Grains of the reference state and their Lagrangian projection (thesis (2.9)-(2.14)).
+
+A grain is the sub-volume of the reference reconstruction inside its label's bounding box
+(attenuation kept on the label's voxels, zero elsewhere) plus its centre of mass x0.  Its
+motion ``q_i = (u, w)`` -- translation u and rotation vector w (Rodrigues, (2.12)) about x0 --
+is applied to the rays, never by resampling voxels; the projection of the assembly is the
+sum over grains (2.10).  Kernel: ``cpp/include/grainlab/tomo/grain_projector.hpp``.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from .. import _core
+from .._validation import float_array, per_axis
+from ..tomo.geometry import Geometry
+from ..tomo.projector import _check_method, _check_subrays, check_detector_beyond, vector_geometry
+from ..tomo.volume import Volume
+
+__all__ = ["GrainSet"]
+
+
+class GrainSet:
+    """The grains of a reference state.
+
+    Build with :meth:`from_labels`.  Points are ``(x, [y,] z)``; per-grain sub-volumes are
+    ``[z, y, x]`` (``[z, x]`` in 2D) like every volume in grainlab.
+
+    Attributes
+    ----------
+    labels : (n,) label value of each grain, ascending.
+    centres : (n, d) centre of mass x0 (attenuation-weighted), the centre of rotation.
+    lower, upper : (n, d) corners of each grain's bounding box in the reference state.
+    size : (n,) longest bounding-box side d, the rotation scale of the solver (Fig. 2.12).
+    voxel_size : (d,) voxel size.
+    """
+
+    def __init__(self, data, offsets, shapes_zyx, first_centres, centres, voxel_size, labels,
+                 grid_shape=None, grid_origin=None):
+        self._data = data
+        self._offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+        self._shapes_zyx = np.ascontiguousarray(shapes_zyx, dtype=np.int64)
+        self._shapes_xyz = np.ascontiguousarray(self._shapes_zyx[:, ::-1])
+        self._first = np.ascontiguousarray(first_centres, dtype=np.float64)
+        self.centres = np.ascontiguousarray(centres, dtype=np.float64)
+        self.voxel_size = np.asarray(voxel_size, dtype=np.float64)
+        self.labels = np.asarray(labels)
+        self.grid_shape = None if grid_shape is None else tuple(int(s) for s in grid_shape)
+        self.grid_origin = None if grid_origin is None else np.asarray(grid_origin, dtype=np.float64)
+
+    # -- construction --------------------------------------------------------------------
+    @classmethod
+    def from_labels(cls, attenuation, labels, voxel_size=1.0, origin=None) -> "GrainSet":
+        """Grains from a reference attenuation volume and a label image of the same shape.
+
+        ``labels`` holds non-negative integers, 0 being background; every other value present
+        is one grain (grains are ordered by label value).  ``voxel_size`` and ``origin`` follow
+        :class:`grainlab.tomo.Volume` (origin = centre of voxel 0, default: grid centred on O).
+        """
+        mu = float_array("attenuation", attenuation, ndim=(2, 3))
+        lab = np.asarray(labels)
+        if lab.shape != mu.shape:
+            raise ValueError(f"labels shape {lab.shape} differs from attenuation shape {mu.shape}")
+        if not np.issubdtype(lab.dtype, np.integer):
+            raise TypeError(f"labels must be an integer array, got dtype {lab.dtype}")
+        if lab.min() < 0:
+            raise ValueError("labels must be non-negative (0 = background)")
+        grid = Volume(mu, voxel_size, origin)
+        ids = np.unique(lab)
+        ids = ids[ids > 0]
+        if ids.size == 0:
+            raise ValueError("labels contain no grain (every voxel is background 0)")
+        slices = ndimage.find_objects(lab)
+        d = mu.ndim
+        chunks, shapes, firsts, centres = [], [], [], []
+        h, o = grid.voxel_size, grid.origin
+        for lid in ids:
+            sl = slices[int(lid) - 1]
+            sub_lab = lab[sl] == lid
+            sub = np.where(sub_lab, mu[sl], 0).astype(mu.dtype)
+            weight = sub.sum(dtype=np.float64)
+            if not weight > 0:
+                raise ValueError(f"grain with label {lid} has no positive attenuation (empty grain)")
+            start_zyx = np.array([s.start for s in sl])
+            start_xyz = start_zyx[::-1]
+            com_zyx = np.array(ndimage.center_of_mass(sub.astype(np.float64)))
+            centres.append(o + (start_xyz + com_zyx[::-1]) * h)
+            firsts.append(o + start_xyz * h)
+            shapes.append(sub.shape)
+            chunks.append(sub.ravel())
+        offsets = np.concatenate([[0], np.cumsum([c.size for c in chunks])])
+        data = np.ascontiguousarray(np.concatenate(chunks))
+        return cls(data, offsets, np.array(shapes).reshape(-1, d), np.array(firsts), np.array(centres),
+                   h, ids, grid_shape=mu.shape, grid_origin=o)
+
+    # -- properties ----------------------------------------------------------------------
+    @property
+    def n_grains(self) -> int:
+        return self._shapes_zyx.shape[0]
+
+    def __len__(self) -> int:
+        return self.n_grains
+
+    @property
+    def ndim(self) -> int:
+        return self._shapes_zyx.shape[1]
+
+    @property
+    def dtype(self) -> np.dtype:
+        return self._data.dtype
+
+    @property
+    def n_dofs(self) -> int:
+        """Motion parameters per grain: 6 in 3D (u, w), 3 in 2D (u_x, u_z, w)."""
+        return 6 if self.ndim == 3 else 3
+
+    @property
+    def lower(self) -> np.ndarray:
+        return self._first - 0.5 * self.voxel_size
+
+    @property
+    def upper(self) -> np.ndarray:
+        return self.lower + self._shapes_xyz * self.voxel_size
+
+    @property
+    def size(self) -> np.ndarray:
+        return np.max(self._shapes_xyz * self.voxel_size, axis=1)
+
+    def sub_volume(self, i: int) -> Volume:
+        """Grain i's reference sub-volume (a view of its voxels) as a :class:`Volume`."""
+        a, b = self._offsets[i], self._offsets[i + 1]
+        return Volume(self._data[a:b].reshape(self._shapes_zyx[i]), self.voxel_size, self._first[i])
+
+    def reference_volume(self) -> Volume:
+        """The grains pasted back on the full reference grid (background 0)."""
+        if self.grid_shape is None:
+            raise ValueError("this GrainSet does not know its reference grid")
+        out = np.zeros(self.grid_shape, dtype=self.dtype)
+        for i in range(self.n_grains):
+            start = np.rint((self._first[i] - self.grid_origin) / self.voxel_size).astype(int)[::-1]
+            sl = tuple(slice(s, s + n) for s, n in zip(start, self._shapes_zyx[i]))
+            out[sl] += self.sub_volume(i).data
+        return Volume(out, self.voxel_size, self.grid_origin)
+
+    # -- motion --------------------------------------------------------------------------
+    def _motion(self, q) -> np.ndarray:
+        if q is None:
+            return np.zeros((self.n_grains, self.n_dofs))
+        q = np.asarray(q)
+        if q.shape != (self.n_grains, self.n_dofs):
+            names = "(u_x, u_y, u_z, w_x, w_y, w_z)" if self.ndim == 3 else "(u_x, u_z, w)"
+            raise ValueError(f"q must have shape ({self.n_grains}, {self.n_dofs}) = {names} per grain, got {q.shape}")
+        if not np.issubdtype(q.dtype, np.floating) and not np.issubdtype(q.dtype, np.integer):
+            raise TypeError(f"q must be numeric, got dtype {q.dtype}")
+        q = np.ascontiguousarray(q, dtype=np.float64)
+        if not np.all(np.isfinite(q)):
+            raise ValueError("q contains NaN or inf")
+        return q
+
+    def moved_corners(self, q=None) -> np.ndarray:
+        """Corners of the moved bounding boxes, shape (n, 2^d, d): x = Omega (X - x0) + u + x0."""
+        q = self._motion(q)
+        d = self.ndim
+        idx = (np.arange(2 ** d)[:, None] >> np.arange(d)[None, :]) & 1
+        corners = np.where(idx[None] == 1, self.upper[:, None, :], self.lower[:, None, :])
+        rot = rotation_tensors(q[:, d:], d)
+        return np.einsum("nij,ncj->nci", rot, corners - self.centres[:, None, :]) + (self.centres + q[:, :d])[:, None, :]
+
+    def _prepare(self, geometry: Geometry, q):
+        vg = vector_geometry(geometry, self.ndim)
+        q = self._motion(q)
+        c = self.moved_corners(q).reshape(-1, self.ndim)
+        check_detector_beyond(vg, c.min(axis=0), c.max(axis=0), "moved grains")
+        return vg, q
+
+    def project(self, geometry: Geometry, q=None, method: str = "jacobs", subrays: int = 1) -> np.ndarray:
+        """Projection of the grains moved by ``q`` (shape (n, 6) or (n, 3) in 2D; lengths in
+        the voxel-size unit, rotations in radians), eqs. (2.10)-(2.14).  ``q=None`` is the
+        reference state.  ``subrays`` as in :func:`grainlab.tomo.project` (sum over grains per
+        sub-ray, then mean intensity)."""
+        method = _check_method(method, self.ndim, self.voxel_size)
+        subrays = _check_subrays(subrays)
+        vg, q = self._prepare(geometry, q)
+        out, _ = _core.tomo.project_grains(self._data, self._offsets, self._shapes_xyz, self._first, self.centres,
+                                           list(self.voxel_size), q, vg, method, subrays)
+        return out
+
+    def footprints(self, geometry: Geometry, q=None) -> np.ndarray:
+        """Pixels each moved grain can touch: int64 array (n_grains, n_angles, 4) holding the
+        rectangle ``[row0, row1) x [col0, col1)`` (rows are 0..1 in 2D).  Every pixel whose ray
+        meets the moved bounding box is inside (Fig. 2.8); the solver's Jacobian block of grain
+        i lives there (2.34)."""
+        vg, q = self._prepare(geometry, q)
+        return _core.tomo.grain_footprints(self._shapes_xyz, self._first, self.centres, list(self.voxel_size), q, vg)
+
+    def __repr__(self) -> str:
+        return f"GrainSet(n_grains={self.n_grains}, ndim={self.ndim}, dtype={self.dtype}, voxel_size={tuple(self.voxel_size)})"
+
+
+def rotation_tensors(w, ndim: int = 3) -> np.ndarray:
+    """Rotation tensors from rotation vectors (Rodrigues (2.12)), vectorised over grains.
+
+    3D: ``w`` (n, 3) -> (n, 3, 3).  2D: ``w`` (n,) or (n, 1), rotation about e_y acting on
+    (x, z) as [[cos, sin], [-sin, cos]] -> (n, 2, 2).
+    """
+    w = np.asarray(w, dtype=np.float64)
+    if ndim == 2:
+        t = w.reshape(-1)
+        c, s = np.cos(t), np.sin(t)
+        return np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)
+    w = w.reshape(-1, 3)
+    t = np.linalg.norm(w, axis=1)
+    small = t < 1e-4
+    ts = np.where(small, 1.0, t)
+    a = np.where(small, 1 - t**2 / 6 + t**4 / 120, np.sin(ts) / ts)
+    b = np.where(small, 0.5 - t**2 / 24 + t**4 / 720, (1 - np.cos(ts)) / ts**2)
+    k = np.zeros((w.shape[0], 3, 3))
+    k[:, 0, 1], k[:, 0, 2] = -w[:, 2], w[:, 1]
+    k[:, 1, 0], k[:, 1, 2] = w[:, 2], -w[:, 0]
+    k[:, 2, 0], k[:, 2, 1] = -w[:, 1], w[:, 0]
+    return np.eye(3)[None] + a[:, None, None] * k + b[:, None, None] * (k @ k)

@@ -1,0 +1,144 @@
+"""Forward projection and its exact adjoint (thesis sec. 2.3-2.4).
+
+``project`` computes radiological paths (2.17) through a :class:`Volume` for every pixel of a
+geometry; ``backproject`` is the exact transpose of the same operator (same traversal, see
+``cpp/include/grainlab/tomo/ray_walk.hpp``), so SART's system matrix is the D-DPC forward model
+at q = 0 (2.38).
+"""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from .. import _core
+from .._validation import float_array
+from .geometry import Geometry, VectorGeometry
+from .volume import Volume
+
+__all__ = ["project", "backproject", "METHODS", "GeometryWarning"]
+
+#: Radiological-path algorithms (Table 2.1).  ``naive`` is the closed-form chord (2.19), 2D only.
+METHODS = ("jacobs", "siddon", "naive")
+
+
+class GeometryWarning(UserWarning):
+    """The geometry is valid but suspicious (e.g. no ray meets the volume)."""
+
+
+def _check_method(method: str, ndim: int, voxel_size) -> str:
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if method == "naive":
+        if ndim != 2:
+            raise ValueError("the naive chord algorithm (2.19) is 2D only; use 'jacobs' or 'siddon' in 3D")
+        if not np.isclose(voxel_size[0], voxel_size[1], rtol=1e-12, atol=0):
+            raise ValueError("the naive chord algorithm (2.19) needs square voxels")
+    return method
+
+
+def _check_subrays(subrays) -> int:
+    if int(subrays) != subrays or int(subrays) < 1:
+        raise ValueError(f"subrays must be a positive integer (1 = lumped beam), got {subrays!r}")
+    return int(subrays)
+
+
+def vector_geometry(geometry: Geometry, ndim: int) -> VectorGeometry:
+    """The per-angle vectors of ``geometry``, checked against the data dimension."""
+    if not isinstance(geometry, Geometry):
+        raise TypeError(f"geometry must be a grainlab.tomo geometry, got {type(geometry).__name__}")
+    vg = geometry.vectors()
+    if vg.ndim != ndim:
+        raise ValueError(f"a {vg.ndim}D geometry cannot project {ndim}D data")
+    return vg
+
+
+def _box_corners(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    d = lower.shape[-1]
+    idx = (np.arange(2 ** d)[:, None] >> np.arange(d)[None, :]) & 1
+    return np.where(idx == 1, upper, lower)
+
+
+def check_source_outside(vg: VectorGeometry, lower: np.ndarray, upper: np.ndarray, what: str) -> None:
+    """Cone/fan beam: the source must lie outside the box [lower, upper]."""
+    if not vg.is_cone:
+        return
+    inside = np.all((vg.source >= lower) & (vg.source <= upper), axis=1)
+    if np.any(inside):
+        a = int(np.flatnonzero(inside)[0])
+        raise ValueError(f"the X-ray source lies inside the {what} at angle index {a}: {vg.source[a]}")
+
+
+def check_detector_beyond(vg: VectorGeometry, lower: np.ndarray, upper: np.ndarray, what: str) -> None:
+    """Cone/fan beam: the detector must lie beyond the box, on the far side from the source.
+
+    Cone rays end at their pixel; a detector cutting the sample would truncate them.  Parallel
+    rays are whole lines, so nothing can go wrong there.
+    """
+    if not vg.is_cone:
+        return
+    corners = _box_corners(lower, upper)
+    if vg.ndim == 3:
+        normal = np.cross(vg.det_u, vg.det_v)
+    else:
+        normal = np.stack([-vg.det_u[:, 1], vg.det_u[:, 0]], axis=1)
+    side_src = np.einsum("ad,ad->a", vg.source - vg.det_center, normal)
+    side_box = np.einsum("cd,ad->ac", corners, normal) - np.einsum("ad,ad->a", vg.det_center, normal)[:, None]
+    wrong = np.any(side_box * side_src[:, None] <= 0, axis=1)
+    if np.any(wrong):
+        a = int(np.flatnonzero(wrong)[0])
+        raise ValueError(f"the detector cuts or precedes the {what} at angle index {a}: "
+                         "rays would end inside it (move the detector beyond the sample)")
+
+
+def project(volume: Volume, geometry: Geometry, method: str = "jacobs", subrays: int = 1) -> np.ndarray:
+    """Projections of ``volume`` in ``geometry``: line integrals of attenuation, log(I0/I) (2.5).
+
+    Parameters
+    ----------
+    volume : :class:`Volume` (float32 or float64; the result has the same dtype).
+    geometry : any geometry of :mod:`grainlab.tomo.geometry` of the same dimension.
+    method : ``"jacobs"`` (default), ``"siddon"`` or ``"naive"`` (2D only).
+    subrays : n > 1 traces n x n sub-rays per pixel (n in 2D) at the centres of an even split
+        of the pixel and returns -log of their mean intensity (integrated beam, (3.27)); n = 1 is
+        the lumped beam through the pixel centre.
+
+    Returns
+    -------
+    array of shape ``geometry.projection_shape``: (n_angles, rows, cols) or (n_angles, cols).
+    """
+    if not isinstance(volume, Volume):
+        raise TypeError(f"volume must be a grainlab.tomo.Volume, got {type(volume).__name__}")
+    vg = vector_geometry(geometry, volume.ndim)
+    method = _check_method(method, volume.ndim, volume.voxel_size)
+    subrays = _check_subrays(subrays)
+    check_source_outside(vg, volume.lower, volume.upper, "volume")
+    check_detector_beyond(vg, volume.lower, volume.upper, "volume")
+    out, hits = _core.tomo.project_volume(volume.data, list(volume.voxel_size), list(volume.origin), vg,
+                                          method, subrays)
+    if hits == 0:
+        warnings.warn("no ray of the geometry meets the volume: the projections are all zero",
+                      GeometryWarning, stacklevel=2)
+    return out
+
+
+def backproject(sinogram, geometry: Geometry, volume_like: Volume, method: str = "jacobs") -> Volume:
+    """Exact adjoint of :func:`project` (lumped beam): ``A^T y`` on the grid of ``volume_like``.
+
+    ``sinogram`` must have shape ``geometry.projection_shape``; it is used in the dtype of
+    ``volume_like``, which the result has as well.  Satisfies <A x, y> = <x, A^T y> to
+    round-off (tested).
+    """
+    if not isinstance(volume_like, Volume):
+        raise TypeError(f"volume_like must be a grainlab.tomo.Volume, got {type(volume_like).__name__}")
+    vg = vector_geometry(geometry, volume_like.ndim)
+    y = float_array("sinogram", sinogram)
+    if y.shape != vg.projection_shape:
+        raise ValueError(f"sinogram shape {y.shape} does not match the geometry's {vg.projection_shape}")
+    method = _check_method(method, volume_like.ndim, volume_like.voxel_size)
+    check_source_outside(vg, volume_like.lower, volume_like.upper, "volume")
+    check_detector_beyond(vg, volume_like.lower, volume_like.upper, "volume")
+    y = np.ascontiguousarray(y, dtype=volume_like.dtype)
+    data = _core.tomo.backproject_volume(y, list(volume_like.shape), list(volume_like.voxel_size),
+                                         list(volume_like.origin), vg, method)
+    return Volume(data, volume_like.voxel_size, volume_like.origin)

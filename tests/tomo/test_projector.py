@@ -1,0 +1,280 @@
+"""Forward projector and adjoint against independent truths.
+
+Reference values come from closed forms (box chords, point positions), from the other
+traversal algorithms (Jacobs / Siddon / naive are independent implementations of (2.17)),
+and from the dot-product identity of an exact adjoint.
+"""
+import numpy as np
+import pytest
+
+import grainlab
+from grainlab.tomo import (ConeBeam3D, Fan2D, GeometryWarning, Parallel2D, Parallel3D, VectorGeometry, Volume,
+                           backproject, project, stage_rotation)
+from grainlab.tomo.phantoms import box_projection
+from tests.conftest import eps
+
+F64 = np.finfo(np.float64).eps
+
+
+def random_vector_geometry(rng, ndim, n_angles=5, det=(7, 9), cone=False, radius=40.0):
+    """Rays in random directions through a region of radius ~10 around O."""
+    dirs = rng.normal(size=(n_angles, ndim))
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    # Two detector axes orthogonal to the beam, with a random pitch near 1.5.
+    if ndim == 3:
+        u = np.cross(dirs, rng.normal(size=(n_angles, 3)))
+        u /= np.linalg.norm(u, axis=1)[:, None]
+        v = np.cross(dirs, u)
+        u, v = 1.5 * u, 1.3 * v
+        shape = det
+    else:
+        u = 1.5 * np.stack([-dirs[:, 1], dirs[:, 0]], axis=1)
+        v = None
+        shape = (det[1],)
+    shift = rng.uniform(-2, 2, size=(n_angles, ndim))
+    if cone:
+        return VectorGeometry(det_center=radius * dirs + shift, det_u=u, det_v=v, detector_shape=shape,
+                              source=-radius * dirs)
+    return VectorGeometry(det_center=shift, det_u=u, det_v=v, detector_shape=shape, ray_direction=dirs)
+
+
+def random_volume(rng, ndim, dtype=np.float64, shape=None, voxel=None):
+    shape = shape or ((9, 11, 8) if ndim == 3 else (13, 10))
+    voxel = voxel if voxel is not None else (rng.uniform(0.8, 1.6, size=ndim))
+    data = rng.uniform(0.0, 1.0, size=shape).astype(dtype)
+    return Volume(data, voxel, origin=rng.uniform(-8, -4, size=ndim))
+
+
+# ---- closed forms -----------------------------------------------------------------------
+
+# The naive chord (2.19) exists in 2D only.
+NDIM_METHODS = [(2, "jacobs"), (2, "siddon"), (2, "naive"), (3, "jacobs"), (3, "siddon")]
+
+
+@pytest.mark.parametrize("ndim,method", NDIM_METHODS)
+@pytest.mark.parametrize("cone", [False, True])
+def test_homogeneous_box_equals_exact_chord(rng, ndim, cone, method, dtype):
+    voxel = 0.7 if method == "naive" else rng.uniform(0.6, 1.2, size=ndim)
+    vol = random_volume(rng, ndim, dtype, voxel=voxel)
+    vol.data[...] = 1.0
+    geo = random_vector_geometry(rng, ndim, cone=cone)
+    p = project(vol, geo, method=method)
+    exact = box_projection(geo, vol.lower, vol.upper)
+    # Exact up to round-off: geometry in double, output rounded to dtype; chords are O(10).
+    tol = 8 * eps(dtype) * max(1.0, exact.max())
+    np.testing.assert_allclose(p, exact, rtol=0, atol=tol)
+    assert p.dtype == dtype
+
+
+def test_point_lands_on_predicted_pixel_parallel_and_cone():
+    """Axis and frame conventions: a single voxel appears where (2.8) and the pixel rule say."""
+    shape = (21, 17, 19)  # [z, y, x]
+    h = 1.0
+    idx = (14, 4, 12)     # [z, y, x] index of the bright voxel
+    data = np.zeros(shape)
+    data[idx] = 1.0
+    vol = Volume(data, h)
+    x = vol.origin + np.array(idx[::-1]) * h  # its centre (x, y, z)
+    angles = np.array([0.0, 30.0, 90.0, 200.0])
+    lab = np.einsum("aij,j->ai", stage_rotation(angles), x)   # R_theta X
+    pix = 0.1  # fine sampling of the voxel's shadow, so that its sampled centroid is its centre's image
+    geoms = {
+        "parallel": (Parallel3D(pix, (310, 410), angles), lab[:, 0] / pix, lab[:, 1] / pix),
+    }
+    sod, sdd = 60.0, 90.0
+    mag = sdd / (sod + lab[:, 2])
+    geoms["cone"] = (ConeBeam3D(sod, sdd, pix, (610, 810), angles), lab[:, 0] * mag / pix, lab[:, 1] * mag / pix)
+    for name, (geo, px, py) in geoms.items():
+        p = project(vol, geo)
+        rows, cols = geo.detector_shape
+        for a in range(len(angles)):
+            img = p[a]
+            w = img.sum()
+            assert w > 0, name
+            col = (img.sum(axis=0) * np.arange(cols)).sum() / w - (cols - 1) / 2
+            row = (img.sum(axis=1) * np.arange(rows)).sum() / w - (rows - 1) / 2
+            # The shadow of a voxel is centred on the image of its centre up to sampling at
+            # 0.1 voxel and (cone) a perspective skew of order h / sod: both below 0.5 pixel.
+            assert abs(col - px[a]) < 0.5, (name, a, col, px[a])
+            assert abs(row - py[a]) < 0.5, (name, a, row, py[a])
+
+
+def test_2d_equals_one_slice_3d(rng):
+    """The 2D projector is the 3D one restricted to the Oxz plane: data [z, x] <-> [z, 1, x]."""
+    img = rng.uniform(size=(12, 15))
+    angles = rng.uniform(0, 360, size=6)
+    p2 = project(Volume(img, 0.9), Parallel2D(0.8, 25, angles))
+    p3 = project(Volume(img[:, None, :], 0.9), Parallel3D(0.8, (1, 25), angles))
+    np.testing.assert_allclose(p2, p3[:, 0, :], rtol=0, atol=64 * F64 * p2.max())
+    f2 = project(Volume(img, 0.9), Fan2D(50, 80, 1.1, 25, angles))
+    f3 = project(Volume(img[:, None, :], 0.9), ConeBeam3D(50, 80, 1.1, (1, 25), angles))
+    np.testing.assert_allclose(f2, f3[:, 0, :], rtol=0, atol=64 * F64 * f2.max())
+
+
+# ---- algorithms against each other -------------------------------------------------------
+
+@pytest.mark.parametrize("ndim", [2, 3])
+@pytest.mark.parametrize("cone", [False, True])
+def test_jacobs_siddon_naive_agree_on_random_rays(rng, ndim, cone):
+    vol = random_volume(rng, ndim, voxel=1.3 if ndim == 2 else None)
+    geo = random_vector_geometry(rng, ndim, n_angles=12, cone=cone)
+    pj = project(vol, geo, "jacobs")
+    ps = project(vol, geo, "siddon")
+    # Each path sums ~20 segments whose crossing parameters differ by a few ulps.
+    tol = 100 * F64 * max(1.0, pj.max())
+    np.testing.assert_allclose(ps, pj, rtol=0, atol=tol)
+    if ndim == 2:
+        np.testing.assert_allclose(project(vol, geo, "naive"), pj, rtol=0, atol=tol)
+    assert np.count_nonzero(pj) > pj.size // 4  # the rays do cross the volume
+
+
+def test_float32_matches_float64(rng):
+    vol64 = random_volume(rng, 3, np.float64)
+    vol32 = Volume(vol64.data.astype(np.float32), vol64.voxel_size, vol64.origin)
+    geo = random_vector_geometry(rng, 3, cone=True)
+    p64 = project(vol64, geo)
+    p32 = project(vol32, geo)
+    assert p32.dtype == np.float32
+    # float32 data rounding (eps32/2 per voxel, all mu >= 0) plus output rounding (eps32/2).
+    ref = project(Volume(np.abs(vol64.data), vol64.voxel_size, vol64.origin), geo)
+    assert np.all(np.abs(p32 - p64) <= eps(np.float32) * ref + 1e-30)
+
+
+# ---- adjoint ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("ndim,method", NDIM_METHODS)
+@pytest.mark.parametrize("cone", [False, True])
+def test_adjoint_dot_product(rng, ndim, cone, method):
+    vol = random_volume(rng, ndim, voxel=1.1 if method == "naive" else None)
+    geo = random_vector_geometry(rng, ndim, n_angles=8, cone=cone)
+    y = rng.normal(size=geo.projection_shape)
+    ax = project(vol, geo, method)
+    aty = backproject(y, geo, vol, method)
+    lhs = np.vdot(ax, y)
+    rhs = np.vdot(vol.data, aty.data)
+    # Both sides are sums of the same products in different orders.
+    scale = np.vdot(np.abs(ax), np.abs(y))
+    assert abs(lhs - rhs) <= 1e3 * F64 * scale
+
+
+def test_backprojection_of_one_ray_is_its_chords(rng):
+    """A^T e_k puts each crossed voxel's chord length in that voxel: sums to the chord."""
+    vol = Volume(np.zeros((10, 12)), 1.0)
+    geo = Parallel2D(1.0, 15, [23.0])
+    y = np.zeros(geo.projection_shape)
+    y[0, 7] = 1.0
+    bp = backproject(y, geo, vol)
+    ones = Volume(np.ones((10, 12)), 1.0)
+    assert bp.data.sum() == pytest.approx(project(ones, geo)[0, 7], rel=1e-14)
+    assert np.all(bp.data >= 0) and np.all(bp.data <= np.sqrt(2) + 1e-14)
+
+
+# ---- threads ----------------------------------------------------------------------------
+
+@pytest.mark.skipif(not grainlab.has_openmp(), reason="built without OpenMP")
+@pytest.mark.parametrize("method", ["jacobs", "siddon"])
+def test_thread_count_independence(rng, threads, method):
+    vol = random_volume(rng, 3, np.float32, shape=(20, 24, 22))
+    geo = random_vector_geometry(rng, 3, n_angles=10, det=(17, 19), cone=True)
+    y = rng.normal(size=geo.projection_shape).astype(np.float32)
+    results = []
+    for n in (1, 2, 3):
+        grainlab.set_num_threads(n)
+        results.append((project(vol, geo, method), project(vol, geo, method, subrays=2),
+                        backproject(y, geo, vol, method).data))
+    for fwd, fwd_ib, adj in results[1:]:
+        assert np.array_equal(fwd, results[0][0])      # each pixel owned by one thread
+        assert np.array_equal(fwd_ib, results[0][1])
+        # per-thread buffers summed in fixed order: equal up to float32 output rounding
+        np.testing.assert_allclose(adj, results[0][2], rtol=4 * eps(np.float32), atol=1e-6)
+
+
+# ---- integrated beam --------------------------------------------------------------------
+
+def test_subrays_one_is_lumped_and_slab_is_exact(rng):
+    vol = random_volume(rng, 3)
+    geo = random_vector_geometry(rng, 3, cone=True)
+    np.testing.assert_array_equal(project(vol, geo, subrays=1), project(vol, geo))
+    # A slab much wider than the detector, normal to the beam: every sub-ray sees the same
+    # thickness, so the mean intensity returns the slab's line integral.
+    slab = Volume(np.full((4, 200, 200), 0.3), 1.0)
+    geo = Parallel3D(1.0, (5, 5), [0.0])
+    np.testing.assert_allclose(project(slab, geo, subrays=4), 0.3 * 4, rtol=1e-13)
+
+
+def test_integrated_beam_is_mean_intensity(rng):
+    """subrays=n equals -log of the mean of exp(-P) over the n sub-pixel projections (3.27)."""
+    img = rng.uniform(0, 0.3, size=(16, 16))
+    vol = Volume(img, 1.0)
+    n = 3
+    angles = [10.0, 75.0]
+    geo = Parallel2D(1.0, 20, angles)
+    got = project(vol, geo, subrays=n)
+    subs = np.stack([project(vol, Parallel2D(1.0, 20, angles, offset=((k + 0.5) / n - 0.5))) for k in range(n)])
+    np.testing.assert_allclose(got, -np.log(np.exp(-subs).mean(axis=0)), rtol=1e-12, atol=1e-13)
+
+
+# ---- bad input --------------------------------------------------------------------------
+
+def test_bad_volumes():
+    with pytest.raises(ValueError, match="NaN or inf"):
+        Volume(np.array([[1.0, np.nan], [0.0, 1.0]]))
+    with pytest.raises(ValueError, match="NaN or inf"):
+        Volume(np.full((2, 2, 2), np.inf))
+    with pytest.raises(TypeError, match="float32 or float64"):
+        Volume(np.ones((3, 3), dtype=np.int32))
+    with pytest.raises(ValueError, match="dimensions"):
+        Volume(np.ones(5))
+    with pytest.raises(ValueError, match="empty"):
+        Volume(np.ones((0, 4)))
+    with pytest.raises(ValueError, match="voxel_size"):
+        Volume(np.ones((3, 3)), voxel_size=0.0)
+    with pytest.raises(ValueError, match="voxel_size"):
+        Volume(np.ones((3, 3)), voxel_size=(1.0, 1.0, 1.0))
+
+
+def test_bad_geometries_and_arguments():
+    vol = Volume(np.ones((8, 8, 8)), 1.0)
+    with pytest.raises(ValueError, match="zero-size detector"):
+        Parallel3D(1.0, (0, 10), [0.0])
+    with pytest.raises(ValueError, match="zero-size detector"):
+        Parallel2D(1.0, 0, [0.0])
+    with pytest.raises(ValueError, match="angles"):
+        Parallel2D(1.0, 4, [])
+    with pytest.raises(ValueError, match="angles"):
+        Parallel2D(1.0, 4, [np.nan])
+    with pytest.raises(ValueError, match="source inside|source lies inside"):
+        project(vol, VectorGeometry(det_center=[[0, 0, 50.0]], det_u=[[1, 0, 0]], det_v=[[0, 1, 0]],
+                                    detector_shape=(4, 4), source=[[0, 0, 1.0]]))
+    with pytest.raises(ValueError, match="detector cuts"):
+        project(vol, VectorGeometry(det_center=[[0, 0, 1.0]], det_u=[[1, 0, 0]], det_v=[[0, 1, 0]],
+                                    detector_shape=(4, 4), source=[[0, 0, -50.0]]))
+    with pytest.raises(ValueError, match="singular geometry"):
+        VectorGeometry(det_center=[[0, 0, 0.0]], det_u=[[1, 0, 0]], det_v=[[2, 0, 0]],
+                       detector_shape=(4, 4), ray_direction=[[0, 0, 1.0]])
+    with pytest.raises(ValueError, match="singular geometry"):
+        VectorGeometry(det_center=[[0, 0, 0.0]], det_u=[[1, 0, 0]], det_v=[[0, 1, 0]],
+                       detector_shape=(4, 4), ray_direction=[[1, 0, 0.0]])
+    with pytest.raises(ValueError, match="source_detector must exceed"):
+        ConeBeam3D(100, 50, 1.0, (4, 4), [0.0])
+    with pytest.raises(ValueError, match="2D only"):
+        project(vol, Parallel3D(1.0, (4, 4), [0.0]), method="naive")
+    with pytest.raises(ValueError, match="method must be"):
+        project(vol, Parallel3D(1.0, (4, 4), [0.0]), method="joseph")
+    with pytest.raises(ValueError, match="subrays"):
+        project(vol, Parallel3D(1.0, (4, 4), [0.0]), subrays=0)
+    with pytest.raises(ValueError, match="cannot project"):
+        project(vol, Parallel2D(1.0, 4, [0.0]))
+    with pytest.raises(TypeError, match="Volume"):
+        project(np.ones((4, 4)), Parallel2D(1.0, 4, [0.0]))
+    with pytest.raises(ValueError, match="does not match"):
+        backproject(np.ones((2, 4, 4)), Parallel3D(1.0, (4, 4), [0.0]), vol)
+    with pytest.raises(ValueError, match="NaN"):
+        backproject(np.full((1, 4, 4), np.nan), Parallel3D(1.0, (4, 4), [0.0]), vol)
+
+
+def test_rays_missing_the_volume_warn():
+    vol = Volume(np.ones((8, 8)), 1.0)
+    with pytest.warns(GeometryWarning, match="no ray"):
+        p = project(vol, Parallel2D(1.0, 4, [0.0], offset=100.0))
+    assert np.all(p == 0)
