@@ -1,0 +1,87 @@
+"""Command line: ``grainlab info`` and ``grainlab demo``."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+
+def _info(args) -> int:
+    import grainlab
+
+    info = {"grainlab": grainlab.__version__, "python": platform.python_version(), "numpy": np.__version__,
+            "openmp": grainlab.has_openmp(), "threads": grainlab.get_num_threads(),
+            "core": grainlab._core.__file__}
+    if args.json:
+        print(json.dumps(info))
+    else:
+        for k, v in info.items():
+            print(f"{k:>9}: {v}")
+    return 0
+
+
+def _demo(args) -> int:
+    """Project the built-in syringe sample in the sec. 2.8 cone-beam geometry (scaled to the
+    demo's voxel count) and write HDF5 + PNG."""
+    import grainlab
+    from grainlab.io import save_projections
+    from grainlab.plotting import plot_projections
+    from grainlab.tomo import ConeBeam3D, project
+    from grainlab.tomo.samples import syringe_sample
+
+    out = args.output
+    h5_path = os.path.join(out, "projections.h5")
+    png_path = os.path.join(out, "projections.png")
+    existing = [p for p in (h5_path, png_path) if os.path.exists(p)]
+    if existing and not args.overwrite:
+        print(f"grainlab demo: {', '.join(existing)} exist; use --overwrite or another --output", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    volume, labels = syringe_sample(n_grains=args.grains, size=args.size, seed=args.seed)
+    # Sec. 2.8: source-object 1385.46 mm, source-detector 1567.04 mm, pixel 0.127 mm and
+    # 0.112 mm voxels; in voxel units the pixel is 0.127/0.112 voxel at the detector.
+    pixel = 0.127 / 0.112
+    sod, sdd = 1385.46 / 0.112, 1567.04 / 0.112
+    mag = sdd / sod
+    n_det = int(np.ceil(args.size * 1.25 * mag / pixel))
+    angles = np.linspace(0.0, 360.0, args.angles, endpoint=False)
+    geometry = ConeBeam3D(sod, sdd, pixel, (n_det, n_det), angles)
+    t1 = time.perf_counter()
+    projections = project(volume, geometry)
+    t2 = time.perf_counter()
+    os.makedirs(out, exist_ok=True)
+    save_projections(h5_path, projections, geometry, volume=volume, labels=labels, overwrite=args.overwrite,
+                     description="grainlab demo: syringe sample, cone beam of thesis sec. 2.8")
+    plot_projections(projections, angles, path=png_path, title="grainlab demo: cone-beam projections")
+    summary = {"output": [h5_path, png_path], "grains": int(labels.max()), "volume": list(volume.shape),
+               "projections": list(projections.shape), "sample_s": round(t1 - t0, 3),
+               "project_s": round(t2 - t1, 4), "threads": grainlab.get_num_threads()}
+    print(json.dumps(summary))
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="grainlab", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("info", help="version, OpenMP and threads")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_info)
+    p = sub.add_parser("demo", help="project the built-in grain sample; write HDF5 + PNG")
+    p.add_argument("--output", default="grainlab-demo", help="output folder (default: grainlab-demo)")
+    p.add_argument("--size", type=int, default=64, help="voxels per side of the sample (default 64)")
+    p.add_argument("--grains", type=int, default=15, help="number of grains (default 15, as in sec. 2.8)")
+    p.add_argument("--angles", type=int, default=4, help="number of projections over 360 degrees (default 4)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--overwrite", action="store_true", help="replace existing demo files")
+    p.set_defaults(func=_demo)
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,31 @@
+import json
+
+import numpy as np
+
+import grainlab
+from grainlab.cli import main
+from grainlab.io import load_projections
+from grainlab.tomo import project
+
+
+def test_info(capsys):
+    assert main(["info", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["openmp"] == grainlab.has_openmp()
+    assert info["threads"] == grainlab.get_num_threads()
+
+
+def test_demo_writes_and_never_overwrites(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--output", str(out), "--size", "32", "--grains", "4", "--angles", "3"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["grains"] == 4
+    data = load_projections(out / "projections.h5")
+    # the stored projections are the projector's output on the stored volume and geometry
+    np.testing.assert_array_equal(project(data["volume"], data["geometry"]), data["projections"])
+    assert set(np.unique(data["labels"])) == {0, 1, 2, 3, 4}
+    png = (out / "projections.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    before = (out / "projections.h5").read_bytes()
+    assert main(["demo", "--output", str(out), "--size", "32", "--grains", "2"]) == 2
+    assert (out / "projections.h5").read_bytes() == before
