@@ -60,8 +60,10 @@ def test_homogeneous_box_equals_exact_chord(rng, ndim, cone, method, dtype):
     geo = random_vector_geometry(rng, ndim, cone=cone)
     p = project(vol, geo, method=method)
     exact = box_projection(geo, vol.lower, vol.upper)
-    # Exact up to round-off: geometry in double, output rounded to dtype; chords are O(10).
-    tol = 8 * eps(dtype) * max(1.0, exact.max())
+    # Exact up to round-off: the chord is a difference of two crossing parameters t computed
+    # in double, each off by a few ulps of |t| <= ~60 (source distance + box), and the result is
+    # rounded to dtype.
+    tol = 4 * eps(dtype) * exact.max() + 16 * F64 * 60.0
     np.testing.assert_allclose(p, exact, rtol=0, atol=tol)
     assert p.dtype == dtype
 

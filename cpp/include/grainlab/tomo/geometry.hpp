@@ -18,6 +18,7 @@ struct VoxelGrid {
   std::array<index_t, D> n{};       // voxels per axis, axis 0 = x
   std::array<index_t, D> stride{};  // linear-index step per axis (x fastest)
   Vec<D> h;                         // voxel size per axis
+  Vec<D> inv_h;                     // 1 / h, so per-ray set-up multiplies instead of dividing
   Vec<D> lower;                     // lower corner of the grid box
 
   // n_xyz: voxel counts in (x, [y,] z) order; first_centre: centre of voxel 0.
@@ -29,6 +30,7 @@ struct VoxelGrid {
       g.stride[c] = s;
       s *= n_xyz[c];
       g.h(c) = h_xyz[c];
+      g.inv_h(c) = 1.0 / h_xyz[c];
       g.lower(c) = first_centre[c] - 0.5 * h_xyz[c];
     }
     return g;
@@ -130,14 +132,47 @@ struct DetectorGeometry {
   }
 };
 
-// Slab clipping of the ray's [t_lo, t_hi] to an axis-aligned box.  A direction component of
-// exactly zero means the ray runs inside or outside that slab for all t.
+// The rays of one detector row at one angle: the per-angle vectors are read once per row
+// rather than once per ray.
 template <int D>
-inline bool clip_to_box(const Vec<D>& o, const Vec<D>& d, const Vec<D>& lo, const Vec<D>& hi,
-                        double& t0, double& t1) {
+struct DetectorRow {
+  bool cone;
+  Vec<D> first;  // pixel (i, 0) of this row
+  Vec<D> u;      // column step
+  Vec<D> v;      // row step (zero in 2D)
+  Vec<D> source_or_direction;
+
+  DetectorRow(const DetectorGeometry<D>& geo, index_t a, index_t i)
+      : cone(geo.cone), u(geo.vec(geo.det_u, a)), source_or_direction(geo.vec(geo.source_or_direction, a)) {
+    first = geo.pixel_point(a, static_cast<double>(i), 0.0);
+    if constexpr (D == 3) {
+      v = geo.vec(geo.det_v, a);
+    } else {
+      v.setZero();
+    }
+  }
+
+  // Ray through fractional column `col`, shifted by `drow` rows.
+  Ray<D> ray(double col, double drow = 0.0) const {
+    const Vec<D> p = first + col * u + drow * v;
+    if (cone) {
+      const Vec<D> w = p - source_or_direction;
+      const double len = w.norm();
+      return Ray<D>{source_or_direction, w * (1.0 / len), 0.0, len};
+    }
+    return Ray<D>{p, source_or_direction, -kInf, kInf};
+  }
+};
+
+// Slab clipping of the ray's [t_lo, t_hi] to an axis-aligned box, given 1/d per component
+// (inf where d is 0).  A zero component means the ray runs inside or outside that slab for
+// all t.
+template <int D>
+inline bool clip_to_box_inv(const Vec<D>& o, const Vec<D>& d, const Vec<D>& inv_d, const Vec<D>& lo,
+                            const Vec<D>& hi, double& t0, double& t1) {
   for (int c = 0; c < D; ++c) {
     if (d(c) != 0.0) {
-      const double inv = 1.0 / d(c);
+      const double inv = inv_d(c);
       double ta = (lo(c) - o(c)) * inv;
       double tb = (hi(c) - o(c)) * inv;
       if (ta > tb) std::swap(ta, tb);
@@ -148,6 +183,12 @@ inline bool clip_to_box(const Vec<D>& o, const Vec<D>& d, const Vec<D>& lo, cons
     }
   }
   return t1 > t0;
+}
+
+template <int D>
+inline bool clip_to_box(const Vec<D>& o, const Vec<D>& d, const Vec<D>& lo, const Vec<D>& hi,
+                        double& t0, double& t1) {
+  return clip_to_box_inv<D>(o, d, d.cwiseInverse(), lo, hi, t0, t1);
 }
 
 template <int D>

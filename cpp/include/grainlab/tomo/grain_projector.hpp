@@ -225,6 +225,7 @@ void project_grains(const GrainSetView<D, T>& gs, const double* q, const Detecto
       std::vector<double> p(n_sub);
       std::vector<index_t> tile_grains;
       for_each_detector_tile<false, D>(geo, [&](index_t a, index_t i, index_t j0, index_t j1) {
+        const DetectorRow<D> row(geo, a, i);
         const auto& start = buckets.start[a];
         const auto& ids = buckets.grains[a];
         tile_grains.clear();
@@ -234,7 +235,7 @@ void project_grains(const GrainSetView<D, T>& gs, const double* q, const Detecto
         }
         for (index_t j = j0; j < j1; ++j) {
           for (int s = 0; s < n_sub; ++s) {
-            const Ray<D> ray = subray<D>(geo, a, i, j, s, subrays);
+            const Ray<D> ray = subray<D>(row, j, s, subrays);
             double sum = 0.0;
             for (const index_t g : tile_grains) {
               const Footprint& f = fp[static_cast<std::size_t>(g * geo.n_angles + a)];

@@ -14,6 +14,7 @@
 #include "grainlab/common/parallel.hpp"
 #include "grainlab/tomo/geometry.hpp"
 #include "grainlab/tomo/ray_walk.hpp"
+#include "grainlab/tomo/volume_layout.hpp"
 
 namespace grainlab::tomo {
 
@@ -64,12 +65,13 @@ inline double integrated_beam(const double* p, int count) {
 template <int D>
 inline int subrays_per_pixel(int n) { return D == 3 ? n * n : n; }
 
+// Sub-ray s of n (per axis) of pixel column j in a detector row.
 template <int D>
-inline Ray<D> subray(const DetectorGeometry<D>& geo, index_t a, index_t i, index_t j, int s, int n) {
-  if (n == 1) return geo.ray(a, static_cast<double>(i), static_cast<double>(j));
+inline Ray<D> subray(const DetectorRow<D>& row, index_t j, int s, int n) {
+  if (n == 1) return row.ray(static_cast<double>(j));
   const double dc = subray_offset(s % n, n);
   const double dr = (D == 3) ? subray_offset(s / n, n) : 0.0;
-  return geo.ray(a, static_cast<double>(i) + dr, static_cast<double>(j) + dc);
+  return row.ray(static_cast<double>(j) + dc, dr);
 }
 
 // out: (n_angles, rows, cols).  Returns the number of (sub-)rays that met the volume box.
@@ -78,7 +80,7 @@ index_t project_volume(const T* mu, const VoxelGrid<D>& grid, const DetectorGeom
                        Method method, int subrays, T* out) {
   index_t hits = 0;
   const int n_sub = subrays_per_pixel<D>(subrays);
-  const Vec<D> lo = grid.lower, hi = grid.upper();
+  const TracingVolume<D, T> traced(mu, grid);
   with_walk(method, [&](auto walk_prototype) {
 #ifdef GRAINLAB_HAS_OPENMP
 #pragma omp parallel reduction(+ : hits)
@@ -87,13 +89,11 @@ index_t project_volume(const T* mu, const VoxelGrid<D>& grid, const DetectorGeom
       auto walk = walk_prototype;
       std::vector<double> p(n_sub);
       for_each_detector_tile<false, D>(geo, [&](index_t a, index_t i, index_t j0, index_t j1) {
+        const DetectorRow<D> row(geo, a, i);
         for (index_t j = j0; j < j1; ++j) {
           for (int s = 0; s < n_sub; ++s) {
-            const Ray<D> ray = subray<D>(geo, a, i, j, s, subrays);
-            double t0 = ray.t_lo, t1 = ray.t_hi;
-            if (clip_to_box<D>(ray.origin, ray.dir, lo, hi, t0, t1)) ++hits;
-            ForwardPolicy<T> policy{mu};
-            walk(ray, grid, policy);
+            ForwardPolicy<T> policy{traced.data.get()};
+            if (walk(subray<D>(row, j, s, subrays), traced.grid, policy)) ++hits;
             p[s] = policy.sum;
           }
           out[(a * geo.rows + i) * geo.cols + j] = static_cast<T>(integrated_beam(p.data(), n_sub));
@@ -108,8 +108,9 @@ index_t project_volume(const T* mu, const VoxelGrid<D>& grid, const DetectorGeom
 template <int D, class T>
 void backproject_volume(const T* sino, const VoxelGrid<D>& grid, const DetectorGeometry<D>& geo,
                         Method method, T* out) {
-  const index_t n_vox = grid.size();
-  std::vector<std::vector<double>> buffers;
+  const VoxelGrid<D> padded = padded_grid<D, double>(grid);
+  const index_t n_store = storage_size(padded);
+  std::vector<std::unique_ptr<double[], FreeDeleter>> buffers;
   with_walk(method, [&](auto walk_prototype) {
 #ifdef GRAINLAB_HAS_OPENMP
 #pragma omp parallel
@@ -119,30 +120,39 @@ void backproject_volume(const T* sino, const VoxelGrid<D>& grid, const DetectorG
 #pragma omp single
 #endif
       buffers.resize(static_cast<std::size_t>(team_size()));
-      std::vector<double>& mine = buffers[static_cast<std::size_t>(thread_id())];
-      mine.assign(static_cast<std::size_t>(n_vox), 0.0);
+      // each thread allocates (and first-touches) its own buffer
+      buffers[static_cast<std::size_t>(thread_id())] = allocate_for_tracing<double>(static_cast<std::size_t>(n_store));
 #ifdef GRAINLAB_HAS_OPENMP
 #pragma omp barrier
 #endif
       auto walk = walk_prototype;
-      AdjointPolicy policy{mine.data()};
+      AdjointPolicy policy{buffers[static_cast<std::size_t>(thread_id())].get()};
       for_each_detector_tile<true, D>(geo, [&](index_t a, index_t i, index_t j0, index_t j1) {
+        const DetectorRow<D> row(geo, a, i);
         for (index_t j = j0; j < j1; ++j) {
           const double y = static_cast<double>(sino[(a * geo.rows + i) * geo.cols + j]);
           if (y == 0.0) continue;
           policy.value = y;
-          walk(geo.ray(a, static_cast<double>(i), static_cast<double>(j)), grid, policy);
+          walk(row.ray(static_cast<double>(j)), padded, policy);
         }
       });
-      // for_each_detector_tile ends with the implicit barrier of its omp for.
+      // for_each_detector_tile ends with the implicit barrier of its omp for.  Reduce the
+      // buffers in thread order, row by row, back into the contiguous layout.
+      const index_t nz = (D == 3) ? grid.n[2] : 1;
+      const index_t ny = grid.n[1];
 #ifdef GRAINLAB_HAS_OPENMP
-#pragma omp for schedule(static)
+#pragma omp for collapse(2) schedule(static)
 #endif
-      for (index_t k = 0; k < n_vox; ++k) {
-        double s = 0.0;
-        for (const auto& b : buffers)
-          if (!b.empty()) s += b[static_cast<std::size_t>(k)];
-        out[k] = static_cast<T>(s);
+      for (index_t k = 0; k < nz; ++k) {
+        for (index_t j = 0; j < ny; ++j) {
+          const index_t src = (D == 3 ? k * padded.stride[2] : 0) + j * padded.stride[1];
+          const index_t dst = (D == 3 ? k * grid.stride[2] : 0) + j * grid.stride[1];
+          for (index_t i = 0; i < grid.n[0]; ++i) {
+            double s = 0.0;
+            for (const auto& b : buffers) s += b[src + i];
+            out[dst + i] = static_cast<T>(s);
+          }
+        }
       }
     }
   });

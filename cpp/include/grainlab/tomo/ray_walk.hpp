@@ -32,7 +32,7 @@ namespace grainlab::tomo {
 namespace detail {
 template <int D>
 inline index_t voxel_along(const VoxelGrid<D>& g, int c, double x) {
-  const double f = std::floor((x - g.lower(c)) / g.h(c));
+  const double f = std::floor((x - g.lower(c)) * g.inv_h(c));
   if (!(f >= 0.0)) return 0;  // also catches NaN
   const index_t i = static_cast<index_t>(f);
   return i < g.n[c] ? i : g.n[c] - 1;
@@ -40,10 +40,12 @@ inline index_t voxel_along(const VoxelGrid<D>& g, int c, double x) {
 }  // namespace detail
 
 // ---- Jacobs ------------------------------------------------------------------------------
+// Returns whether the ray met the grid box.
 template <int D, class Policy>
-inline void walk_jacobs(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy) {
+inline bool walk_jacobs(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy) {
+  const Vec<D> inv_d = ray.dir.cwiseInverse();
   double t0 = ray.t_lo, t1 = ray.t_hi;
-  if (!clip_to_box<D>(ray.origin, ray.dir, g.lower, g.upper(), t0, t1)) return;
+  if (!clip_to_box_inv<D>(ray.origin, ray.dir, inv_d, g.lower, g.upper(), t0, t1)) return false;
 
   std::array<double, D> t_next, dt;
   std::array<index_t, D> step, remaining;
@@ -58,13 +60,13 @@ inline void walk_jacobs(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy
     if (d > 0.0) {
       step[c] = g.stride[c];
       remaining[c] = i_out - i_in;
-      t_next[c] = (g.lower(c) + static_cast<double>(i_in + 1) * g.h(c) - ray.origin(c)) / d;
-      dt[c] = g.h(c) / d;
+      t_next[c] = (g.lower(c) + static_cast<double>(i_in + 1) * g.h(c) - ray.origin(c)) * inv_d(c);
+      dt[c] = g.h(c) * inv_d(c);
     } else if (d < 0.0) {
       step[c] = -g.stride[c];
       remaining[c] = i_in - i_out;
-      t_next[c] = (g.lower(c) + static_cast<double>(i_in) * g.h(c) - ray.origin(c)) / d;
-      dt[c] = -g.h(c) / d;
+      t_next[c] = (g.lower(c) + static_cast<double>(i_in) * g.h(c) - ray.origin(c)) * inv_d(c);
+      dt[c] = -g.h(c) * inv_d(c);
     } else {
       step[c] = 0;
       remaining[c] = 0;
@@ -124,14 +126,15 @@ inline void walk_jacobs(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy
     }
   }
   policy(lin, t1 - t);
+  return true;
 }
 
 // ---- Siddon ------------------------------------------------------------------------------
 template <int D, class Policy>
-inline void walk_siddon(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy,
+inline bool walk_siddon(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy,
                         std::vector<double>& alphas) {
   double t0 = ray.t_lo, t1 = ray.t_hi;
-  if (!clip_to_box<D>(ray.origin, ray.dir, g.lower, g.upper(), t0, t1)) return;
+  if (!clip_to_box<D>(ray.origin, ray.dir, g.lower, g.upper(), t0, t1)) return false;
   alphas.clear();
   alphas.push_back(t0);
   for (int c = 0; c < D; ++c) {
@@ -157,6 +160,7 @@ inline void walk_siddon(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy
     for (int c = 0; c < D; ++c) lin += detail::voxel_along(g, c, ray.origin(c) + tm * ray.dir(c)) * g.stride[c];
     policy(lin, len);
   }
+  return true;
 }
 
 // ---- Naive chord (2D) --------------------------------------------------------------------
@@ -196,9 +200,9 @@ inline Chord chord_2d(double r, double alpha, double l) {
 }
 
 template <class Policy>
-inline void walk_naive(const Ray<2>& ray, const VoxelGrid<2>& g, Policy& policy) {
+inline bool walk_naive(const Ray<2>& ray, const VoxelGrid<2>& g, Policy& policy) {
   double t0 = ray.t_lo, t1 = ray.t_hi;
-  if (!clip_to_box<2>(ray.origin, ray.dir, g.lower, g.upper(), t0, t1)) return;
+  if (!clip_to_box<2>(ray.origin, ray.dir, g.lower, g.upper(), t0, t1)) return false;
   const double l = g.h(0);
   const Vec<2> nrm(-ray.dir(1), ray.dir(0));  // unit normal of the line
   const double alpha = std::atan2(std::abs(ray.dir(1)), std::abs(ray.dir(0)));
@@ -215,7 +219,7 @@ inline void walk_naive(const Ray<2>& ray, const VoxelGrid<2>& g, Policy& policy)
     // (r = r_M = l/2); assign it to the voxel above, the floor convention of the other walks.
     const index_t k = detail::voxel_along(g, minor, ray.origin(minor));
     for (index_t i = i_lo; i <= i_hi; ++i) policy(i * g.stride[major] + k * g.stride[minor], l);
-    return;
+    return true;
   }
   const double slope = ray.dir(minor) / ray.dir(major);
   for (index_t i = i_lo; i <= i_hi; ++i) {
@@ -234,27 +238,29 @@ inline void walk_naive(const Ray<2>& ray, const VoxelGrid<2>& g, Policy& policy)
       if (c > 0.0) policy(i * g.stride[major] + k * g.stride[minor], c);
     }
   }
+  return true;
 }
 
 // ---- Method selection --------------------------------------------------------------------
 // Small function objects so projector loops are templated on the traversal; each thread owns
 // one (Siddon keeps its crossing buffer there).
+// Each returns whether the ray met the grid box.
 struct JacobsWalk {
   template <int D, class Policy>
-  void operator()(const Ray<D>& r, const VoxelGrid<D>& g, Policy& p) { walk_jacobs<D>(r, g, p); }
+  bool operator()(const Ray<D>& r, const VoxelGrid<D>& g, Policy& p) { return walk_jacobs<D>(r, g, p); }
 };
 
 struct SiddonWalk {
   std::vector<double> alphas;
   template <int D, class Policy>
-  void operator()(const Ray<D>& r, const VoxelGrid<D>& g, Policy& p) { walk_siddon<D>(r, g, p, alphas); }
+  bool operator()(const Ray<D>& r, const VoxelGrid<D>& g, Policy& p) { return walk_siddon<D>(r, g, p, alphas); }
 };
 
 struct NaiveWalk {
   template <int D, class Policy>
-  void operator()(const Ray<D>& r, const VoxelGrid<D>& g, Policy& p) {
+  bool operator()(const Ray<D>& r, const VoxelGrid<D>& g, Policy& p) {
     if constexpr (D == 2) {
-      walk_naive(r, g, p);
+      return walk_naive(r, g, p);
     } else {
       throw std::invalid_argument("the naive chord algorithm is 2D only");
     }
