@@ -280,3 +280,43 @@ def test_rays_missing_the_volume_warn():
     with pytest.warns(GeometryWarning, match="no ray"):
         p = project(vol, Parallel2D(1.0, 4, [0.0], offset=100.0))
     assert np.all(p == 0)
+
+
+# ---- the naive chord (2.19) and its gradient --------------------------------------------
+
+@pytest.mark.filterwarnings("ignore::grainlab.tomo.GeometryWarning")  # lines beyond r_M miss the voxel
+def test_chord_matches_exact_line_square_intersection(rng):
+    """C(r, alpha) against the chord of the line through a single voxel traced by Jacobs."""
+    l = 1.3
+    alpha = rng.uniform(-np.pi, np.pi, size=200)
+    r = rng.uniform(0, 0.75 * l, size=200)
+    from grainlab import _core
+    c, _, _ = _core.tomo.chord_2d(r, alpha, l)
+    one = Volume(np.ones((1, 1)), l, origin=(0.0, 0.0))
+    for k in range(200):
+        d = np.array([np.cos(alpha[k]), np.sin(alpha[k])])          # direction (x, z)
+        n = np.array([-d[1], d[0]])
+        geo = VectorGeometry(det_center=[r[k] * n], det_u=[[1e-3 * n[0], 1e-3 * n[1]]], detector_shape=(1,),
+                             ray_direction=[d])
+        exact = project(one, geo, "jacobs")[0, 0]
+        assert c[k] == pytest.approx(exact, abs=64 * F64)
+
+
+def test_chord_gradient_matches_finite_differences(rng):
+    from grainlab import _core
+    l = 1.0
+    # stay away from the kinks r = r_m, r_M and alpha = k pi/4 where C is not differentiable
+    alpha = rng.uniform(0.05, np.pi / 4 - 0.05, size=100) + rng.integers(0, 8, size=100) * np.pi / 4
+    r = rng.uniform(0, 0.7, size=100)
+    c, dr, da = _core.tomo.chord_2d(r, alpha, l)
+    h = 1e-6
+    cp, _, _ = _core.tomo.chord_2d(r + h, alpha, l)
+    cm, _, _ = _core.tomo.chord_2d(np.maximum(r - h, 0), alpha, l)
+    ap, _, _ = _core.tomo.chord_2d(r, alpha + h, l)
+    am, _, _ = _core.tomo.chord_2d(r, alpha - h, l)
+    smooth = (np.abs(cp - 2 * c + cm) < 1e-9) & (np.abs(ap - 2 * c + am) < 1e-9) & (r > h)
+    assert smooth.sum() > 60
+    # central differences: O(h^2) truncation + O(eps/h) round-off ~ 1e-10
+    np.testing.assert_allclose(dr[smooth], ((cp - cm) / (2 * h))[smooth], atol=1e-8)
+    np.testing.assert_allclose(da[smooth], ((ap - am) / (2 * h))[smooth], atol=1e-8)
+    assert np.any(dr[smooth] != 0) and np.any(da[smooth] != 0)

@@ -176,28 +176,41 @@ struct Chord {
 // The derivatives are one-sided where C is not differentiable (r = r_m, r = r_M and
 // alpha = pi/4 (mod pi/2), the kinks discussed in sec. 2.4/2.5): the branch selected by the
 // strict inequalities below is differentiated.
-inline Chord chord_2d(double r, double alpha, double l) {
-  constexpr double kQuarter = 0.78539816339744830962;  // pi/4
-  constexpr double kHalf = 1.57079632679489661923;     // pi/2
-  double a = std::fmod(alpha, kHalf);
-  if (a < 0.0) a += kHalf;
-  const double sign = (a < kQuarter) ? 1.0 : -1.0;  // d beta / d alpha
-  const double beta = kQuarter - std::abs(kQuarter - a);
-  const double cb = std::cos(beta), sb = std::sin(beta);
-  const double r_max = 0.5 * l * (cb + sb);  // (2.20)
-  const double r_min = 0.5 * l * (cb - sb);  // (2.21)
-  if (r >= r_max) return {0.0, 0.0, 0.0};
-  if (r < r_min) {
-    // C = l / cos(beta)
-    return {l / cb, 0.0, sign * l * sb / (cb * cb)};
+// The alpha-dependent part of (2.19)-(2.22), computed once per ray.
+struct SquareChord {
+  double l, sign, cb, sb, r_max, r_min;
+
+  SquareChord(double alpha, double side) : l(side) {
+    constexpr double kQuarter = 0.78539816339744830962;  // pi/4
+    constexpr double kHalf = 1.57079632679489661923;     // pi/2
+    double a = std::fmod(alpha, kHalf);
+    if (a < 0.0) a += kHalf;
+    sign = (a < kQuarter) ? 1.0 : -1.0;  // d beta / d alpha
+    const double beta = kQuarter - std::abs(kQuarter - a);
+    cb = std::cos(beta);
+    sb = std::sin(beta);
+    r_max = 0.5 * l * (cb + sb);  // (2.20)
+    r_min = 0.5 * l * (cb - sb);  // (2.21)
   }
-  const double cs = cb * sb;
-  const double value = (r_max - r) / cs;
-  const double d_rmax = 0.5 * l * (cb - sb);  // d r_M / d beta
-  const double d_cs = cb * cb - sb * sb;      // d (cos sin) / d beta
-  const double d_beta = (d_rmax * cs - (r_max - r) * d_cs) / (cs * cs);
-  return {value, -1.0 / cs, sign * d_beta};
-}
+
+  double value(double r) const {
+    if (r >= r_max) return 0.0;
+    if (r < r_min) return l / cb;
+    return (r_max - r) / (cb * sb);
+  }
+
+  Chord with_gradient(double r) const {
+    if (r >= r_max) return {0.0, 0.0, 0.0};
+    if (r < r_min) return {l / cb, 0.0, sign * l * sb / (cb * cb)};  // C = l / cos(beta)
+    const double cs = cb * sb;
+    const double d_rmax = 0.5 * l * (cb - sb);  // d r_M / d beta
+    const double d_cs = cb * cb - sb * sb;      // d (cos sin) / d beta
+    const double d_beta = (d_rmax * cs - (r_max - r) * d_cs) / (cs * cs);
+    return {(r_max - r) / cs, -1.0 / cs, sign * d_beta};
+  }
+};
+
+inline Chord chord_2d(double r, double alpha, double l) { return SquareChord(alpha, l).with_gradient(r); }
 
 template <class Policy>
 inline bool walk_naive(const Ray<2>& ray, const VoxelGrid<2>& g, Policy& policy) {
@@ -205,7 +218,7 @@ inline bool walk_naive(const Ray<2>& ray, const VoxelGrid<2>& g, Policy& policy)
   if (!clip_to_box<2>(ray.origin, ray.dir, g.lower, g.upper(), t0, t1)) return false;
   const double l = g.h(0);
   const Vec<2> nrm(-ray.dir(1), ray.dir(0));  // unit normal of the line
-  const double alpha = std::atan2(std::abs(ray.dir(1)), std::abs(ray.dir(0)));
+  const SquareChord chord(std::atan2(std::abs(ray.dir(1)), std::abs(ray.dir(0))), l);
   // Sweep the grid lines along the axis the ray is most aligned with ("major"); in each line
   // the ray can only touch the voxels spanned by its extent across that line.
   const int major = std::abs(ray.dir(0)) >= std::abs(ray.dir(1)) ? 0 : 1;
@@ -234,7 +247,7 @@ inline bool walk_naive(const Ray<2>& ray, const VoxelGrid<2>& g, Policy& policy)
       centre(major) = g.lower(major) + (static_cast<double>(i) + 0.5) * l;
       centre(minor) = g.lower(minor) + (static_cast<double>(k) + 0.5) * l;
       const double r = std::abs(nrm.dot(centre - ray.origin));  // (2.23)
-      const double c = chord_2d(r, alpha, l).value;
+      const double c = chord.value(r);
       if (c > 0.0) policy(i * g.stride[major] + k * g.stride[minor], c);
     }
   }
