@@ -12,9 +12,9 @@ import numpy as np
 from scipy import ndimage
 
 from .. import _core
-from .._validation import float_array, per_axis
+from .._validation import float_array
 from ..tomo.geometry import Geometry
-from ..tomo.projector import _check_method, _check_subrays, check_detector_beyond, vector_geometry
+from ..tomo.projector import check_method, check_subrays, check_detector_beyond, vector_geometry
 from ..tomo.volume import Volume
 
 __all__ = ["GrainSet"]
@@ -178,8 +178,8 @@ class GrainSet:
         the voxel-size unit, rotations in radians), eqs. (2.10)-(2.14).  ``q=None`` is the
         reference state.  ``subrays`` as in :func:`grainlab.tomo.project` (sum over grains per
         sub-ray, then mean intensity)."""
-        method = _check_method(method, self.ndim, self.voxel_size)
-        subrays = _check_subrays(subrays)
+        method = check_method(method, self.ndim, self.voxel_size)
+        subrays = check_subrays(subrays)
         vg, q = self._prepare(geometry, q)
         out, _ = _core.tomo.project_grains(self._data, self._offsets, self._shapes_xyz, self._first, self.centres,
                                            list(self.voxel_size), q, vg, method, subrays)

@@ -26,7 +26,7 @@ class GeometryWarning(UserWarning):
     """The geometry is valid but suspicious (e.g. no ray meets the volume)."""
 
 
-def _check_method(method: str, ndim: int, voxel_size) -> str:
+def check_method(method: str, ndim: int, voxel_size) -> str:
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if method == "naive":
@@ -37,7 +37,7 @@ def _check_method(method: str, ndim: int, voxel_size) -> str:
     return method
 
 
-def _check_subrays(subrays) -> int:
+def check_subrays(subrays) -> int:
     if int(subrays) != subrays or int(subrays) < 1:
         raise ValueError(f"subrays must be a positive integer (1 = lumped beam), got {subrays!r}")
     return int(subrays)
@@ -110,8 +110,8 @@ def project(volume: Volume, geometry: Geometry, method: str = "jacobs", subrays:
     if not isinstance(volume, Volume):
         raise TypeError(f"volume must be a grainlab.tomo.Volume, got {type(volume).__name__}")
     vg = vector_geometry(geometry, volume.ndim)
-    method = _check_method(method, volume.ndim, volume.voxel_size)
-    subrays = _check_subrays(subrays)
+    method = check_method(method, volume.ndim, volume.voxel_size)
+    subrays = check_subrays(subrays)
     check_source_outside(vg, volume.lower, volume.upper, "volume")
     check_detector_beyond(vg, volume.lower, volume.upper, "volume")
     out, hits = _core.tomo.project_volume(volume.data, list(volume.voxel_size), list(volume.origin), vg,
@@ -135,7 +135,7 @@ def backproject(sinogram, geometry: Geometry, volume_like: Volume, method: str =
     y = float_array("sinogram", sinogram)
     if y.shape != vg.projection_shape:
         raise ValueError(f"sinogram shape {y.shape} does not match the geometry's {vg.projection_shape}")
-    method = _check_method(method, volume_like.ndim, volume_like.voxel_size)
+    method = check_method(method, volume_like.ndim, volume_like.voxel_size)
     check_source_outside(vg, volume_like.lower, volume_like.upper, "volume")
     check_detector_beyond(vg, volume_like.lower, volume_like.upper, "volume")
     y = np.ascontiguousarray(y, dtype=volume_like.dtype)
