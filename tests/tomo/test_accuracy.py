@@ -75,3 +75,23 @@ def test_3d_discretisation_converges(shape_kind, beam, rng):
     assert np.all(np.diff(errs) < 0)
     # first order, as for the ellipse; three resolutions only, hence +-0.4 on the fitted order
     assert -1.4 < slope(res, errs) < -0.6
+
+
+def test_fan_beam_ellipse_discretisation_converges():
+    """Fan beam (2D cone): exact (3.21)-type chords of a rotated, off-centre ellipse vs its
+    smooth discretisation converge at first order, like the parallel case of Fig. 3.6."""
+    from grainlab.tomo import Fan2D
+    from grainlab.tomo.phantoms import ellipse_image, ellipse_projection
+
+    res = np.array([8.0, 16.0, 32.0, 64.0])
+    errs = []
+    for r in res:
+        h = 1.0 / r
+        n = int(np.ceil(2.4 / h))
+        geo = Fan2D(5.0, 9.0, 1.5 * h, int(4.2 / (1.5 * h)), np.arange(90) * 4.0)
+        img = ellipse_image((n, n), h, 1.0, 0.6, center=(0.1, -0.05), angle_deg=25.0, supersample=4)
+        exact = ellipse_projection(geo, 1.0, 0.6, center=(0.1, -0.05), angle_deg=25.0)
+        errs.append(relative_error(exact, project(Volume(img, h), geo)))
+    errs = np.array(errs)
+    assert np.all(np.diff(errs) < 0)
+    assert -1.3 < slope(res, errs) < -0.7
