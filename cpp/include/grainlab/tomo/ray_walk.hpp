@@ -80,37 +80,44 @@ inline bool walk_jacobs(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy
 
   // The crossing parameters live in scalars, not an array indexed by the chosen axis: an
   // indexed store followed by a dependent load would put store-to-load forwarding on the
-  // loop-carried path of every voxel.  The axis choice is a branch; for the near-axial rays
-  // of cone-beam scans it is almost always the same axis and predicts well.
+  // loop-carried path of every voxel.  In 3D the axes are taken in the order major (largest
+  // |d_c|), then the other two, and the earlier of the two minor crossings is kept up to date,
+  // so the common step -- crossing a plane of the major axis -- costs one predictable compare.
   double t = t0;
-  double tx = t_next[0], ty = t_next[1];
-  index_t rx = remaining[0], ry = remaining[1];
-  const double dtx = dt[0], dty = dt[1];
-  const index_t sx = step[0], sy = step[1];
   if constexpr (D == 3) {
-    double tz = t_next[2];
-    index_t rz = remaining[2];
-    const double dtz = dt[2];
-    const index_t sz = step[2];
-    for (index_t k = rx + ry + rz; k > 0; --k) {
-      if (tx <= ty && tx <= tz) {
-        policy(lin, tx - t);
-        t = tx;
-        lin += sx;
-        tx = (--rx == 0) ? kInf : tx + dtx;
-      } else if (ty <= tz) {
-        policy(lin, ty - t);
-        t = ty;
-        lin += sy;
-        ty = (--ry == 0) ? kInf : ty + dty;
+    const Vec<3> ad = ray.dir.cwiseAbs();
+    const int m = (ad(0) >= ad(1)) ? (ad(0) >= ad(2) ? 0 : 2) : (ad(1) >= ad(2) ? 1 : 2);
+    const int a = (m + 1) % 3, b = (m + 2) % 3;
+    double tm = t_next[m], ta = t_next[a], tb = t_next[b];
+    index_t rm = remaining[m], ra = remaining[a], rb = remaining[b];
+    const double dtm = dt[m], dta = dt[a], dtb = dt[b];
+    const index_t sm = step[m], sa = step[a], sb = step[b];
+    double t_minor = std::min(ta, tb);
+    for (index_t k = rm + ra + rb; k > 0; --k) {
+      if (tm <= t_minor) {
+        policy(lin, tm - t);
+        t = tm;
+        lin += sm;
+        tm = (--rm == 0) ? kInf : tm + dtm;
+      } else if (ta <= tb) {
+        policy(lin, ta - t);
+        t = ta;
+        lin += sa;
+        ta = (--ra == 0) ? kInf : ta + dta;
+        t_minor = std::min(ta, tb);
       } else {
-        policy(lin, tz - t);
-        t = tz;
-        lin += sz;
-        tz = (--rz == 0) ? kInf : tz + dtz;
+        policy(lin, tb - t);
+        t = tb;
+        lin += sb;
+        tb = (--rb == 0) ? kInf : tb + dtb;
+        t_minor = std::min(ta, tb);
       }
     }
   } else {
+    double tx = t_next[0], ty = t_next[1];
+    index_t rx = remaining[0], ry = remaining[1];
+    const double dtx = dt[0], dty = dt[1];
+    const index_t sx = step[0], sy = step[1];
     for (index_t k = rx + ry; k > 0; --k) {
       if (tx <= ty) {
         policy(lin, tx - t);
