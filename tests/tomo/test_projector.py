@@ -320,3 +320,16 @@ def test_chord_gradient_matches_finite_differences(rng):
     np.testing.assert_allclose(dr[smooth], ((cp - cm) / (2 * h))[smooth], atol=1e-8)
     np.testing.assert_allclose(da[smooth], ((ap - am) / (2 * h))[smooth], atol=1e-8)
     assert np.any(dr[smooth] != 0) and np.any(da[smooth] != 0)
+
+
+@pytest.mark.parametrize("method", ["jacobs", "siddon", "naive"])
+def test_face_aligned_rays_follow_one_convention(method):
+    """At 0/90/180/270 degrees the rays of an even grid seen by an odd detector run exactly along
+    voxel faces.  Each such line belongs to the voxel above it (half-open voxels and box), so a
+    uniform image is conserved: every line of the 60 x 60 grid counts once."""
+    vol = Volume(np.ones((60, 60)), 1.0)
+    geo = Parallel2D(1.0, 85, [0.0, 90.0, 180.0, 270.0])   # pixel centres on voxel faces
+    p = project(vol, geo, method)
+    np.testing.assert_allclose(p.sum(axis=1), 3600.0, rtol=1e-14)
+    np.testing.assert_allclose(p, project(vol, geo, "jacobs"), rtol=0, atol=1e-12)
+    assert set(np.unique(p)) == {0.0, 60.0}

@@ -194,7 +194,7 @@ class GrainSet:
         return _core.tomo.grain_footprints(self._shapes_xyz, self._first, self.centres, list(self.voxel_size), q, vg)
 
     def __repr__(self) -> str:
-        return f"GrainSet(n_grains={self.n_grains}, ndim={self.ndim}, dtype={self.dtype}, voxel_size={tuple(self.voxel_size)})"
+        return f"GrainSet(n_grains={self.n_grains}, ndim={self.ndim}, dtype={self.dtype}, voxel_size={self.voxel_size.tolist()})"
 
 
 def rotation_tensors(w, ndim: int = 3) -> np.ndarray:

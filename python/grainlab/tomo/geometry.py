@@ -30,6 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.special import cosdg, sindg
 
 __all__ = [
     "Geometry",
@@ -48,8 +49,10 @@ def stage_rotation(theta_deg, ndim: int = 3) -> np.ndarray:
     Returns an array of shape (n, 3, 3) (or (n, 2, 2) acting on (x, z) when ``ndim == 2``)
     for an array of angles in degrees, or a single matrix for a scalar angle.
     """
-    th = np.deg2rad(np.asarray(theta_deg, dtype=np.float64))
-    c, s = np.cos(th), np.sin(th)
+    # cos/sin in degrees are exact at multiples of 90 degrees, so ideal geometries at 0/90/180/270
+    # have rays exactly parallel to voxel faces (cos(pi/2) in radians is 6e-17, not 0).
+    th = np.asarray(theta_deg, dtype=np.float64)
+    c, s = cosdg(th) + 0.0, sindg(th) + 0.0  # + 0.0 turns -0.0 into 0.0
     if ndim == 3:
         z, o = np.zeros_like(c), np.ones_like(c)
         r = np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)

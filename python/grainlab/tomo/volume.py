@@ -72,5 +72,5 @@ class Volume:
         return np.where(idx == 1, hi, lo)
 
     def __repr__(self) -> str:
-        return (f"Volume(shape={self.shape}, dtype={self.dtype}, voxel_size={tuple(self.voxel_size)}, "
-                f"origin={tuple(self.origin)})")
+        return (f"Volume(shape={self.shape}, dtype={self.dtype}, voxel_size={self.voxel_size.tolist()}, "
+                f"origin={self.origin.tolist()})")

@@ -178,7 +178,9 @@ inline bool clip_to_box_inv(const Vec<D>& o, const Vec<D>& d, const Vec<D>& inv_
       if (ta > tb) std::swap(ta, tb);
       t0 = std::max(t0, ta);
       t1 = std::min(t1, tb);
-    } else if (o(c) < lo(c) || o(c) > hi(c)) {
+    } else if (o(c) < lo(c) || o(c) >= hi(c)) {
+      // Half-open box, like the voxels: a line running exactly along the upper face belongs
+      // to the (absent) next voxel, one along the lower face to the first voxel.
       return false;
     }
   }

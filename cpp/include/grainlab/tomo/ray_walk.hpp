@@ -11,8 +11,8 @@
 //     advanced by h_c / |d_c|.  The number of crossings per axis is known from the entry and
 //     exit voxels, which makes the loop branch-light and its termination independent of
 //     round-off in the crossing parameters.
-//   * Siddon (2.25)-(2.29): all plane crossings are computed, sorted, and the voxel of each
-//     segment is found from its midpoint.  Kept for the Table 2.1 comparison and as an
+//   * Siddon (2.25)-(2.29): all plane crossings are computed, merged into one sorted set, and
+//     the voxel of each segment is found from its midpoint.  Kept for the Table 2.1 comparison and as an
 //     independent check of Jacobs.
 //   * Naive (2D, (2.19)-(2.24)): the closed-form chord C(r, alpha) of a square voxel, summed
 //     over the voxels of each grid column (or row) that the line can touch.  Its analytic
@@ -142,23 +142,46 @@ inline bool walk_siddon(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy
                         std::vector<double>& alphas) {
   double t0 = ray.t_lo, t1 = ray.t_hi;
   if (!clip_to_box<D>(ray.origin, ray.dir, g.lower, g.upper(), t0, t1)) return false;
-  alphas.clear();
-  alphas.push_back(t0);
+  // The crossings of the planes X_k = lower + k h of each axis (2.26)-(2.27) strictly inside
+  // (t0, t1) form an arithmetic progression in t; Siddon merges the D sorted sets.
+  std::array<double, D> first, delta;
+  std::array<index_t, D> count;
   for (int c = 0; c < D; ++c) {
+    count[c] = 0;
     const double d = ray.dir(c);
     if (d == 0.0) continue;
-    // Planes X_k = lower + k h (2.26)-(2.27) strictly inside (t0, t1).
     const double xa = ray.origin(c) + t0 * d, xb = ray.origin(c) + t1 * d;
     const double lo = std::min(xa, xb), hi = std::max(xa, xb);
-    const index_t k0 = static_cast<index_t>(std::floor((lo - g.lower(c)) / g.h(c))) + 1;
-    const index_t k1 = static_cast<index_t>(std::ceil((hi - g.lower(c)) / g.h(c))) - 1;
-    for (index_t k = std::max<index_t>(k0, 1); k <= std::min<index_t>(k1, g.n[c] - 1); ++k) {
-      const double t = (g.lower(c) + static_cast<double>(k) * g.h(c) - ray.origin(c)) / d;
-      if (t > t0 && t < t1) alphas.push_back(t);
+    index_t k0 = static_cast<index_t>(std::floor((lo - g.lower(c)) * g.inv_h(c))) + 1;
+    index_t k1 = static_cast<index_t>(std::ceil((hi - g.lower(c)) * g.inv_h(c))) - 1;
+    k0 = std::max<index_t>(k0, 1);
+    k1 = std::min<index_t>(k1, g.n[c] - 1);
+    if (k1 < k0) continue;
+    const double inv = 1.0 / d;
+    count[c] = k1 - k0 + 1;
+    const index_t k_first = d > 0.0 ? k0 : k1;
+    first[c] = (g.lower(c) + static_cast<double>(k_first) * g.h(c) - ray.origin(c)) * inv;
+    delta[c] = g.h(c) * std::abs(inv);
+  }
+  alphas.clear();
+  alphas.push_back(t0);
+  std::array<index_t, D> taken{};
+  for (;;) {
+    int c_best = -1;
+    double a_best = kInf;
+    for (int c = 0; c < D; ++c) {
+      if (taken[c] == count[c]) continue;
+      const double a = first[c] + static_cast<double>(taken[c]) * delta[c];
+      if (a < a_best) {
+        a_best = a;
+        c_best = c;
+      }
     }
+    if (c_best < 0) break;
+    ++taken[c_best];
+    if (a_best > t0 && a_best < t1) alphas.push_back(a_best);
   }
   alphas.push_back(t1);
-  std::sort(alphas.begin(), alphas.end());
   for (std::size_t s = 0; s + 1 < alphas.size(); ++s) {
     const double len = alphas[s + 1] - alphas[s];
     if (len <= 0.0) continue;
@@ -234,12 +257,23 @@ inline bool walk_naive(const Ray<2>& ray, const VoxelGrid<2>& g, Policy& policy)
   const double xb = ray.origin(major) + t1 * ray.dir(major);
   const index_t i_lo = detail::voxel_along(g, major, std::min(xa, xb));
   const index_t i_hi = detail::voxel_along(g, major, std::max(xa, xb));
-  if (ray.dir(minor) == 0.0) {
-    // Grid-aligned line: (2.19) gives 0 to both voxels when it runs exactly on a voxel face
-    // (r = r_M = l/2); assign it to the voxel above, the floor convention of the other walks.
-    const index_t k = detail::voxel_along(g, minor, ray.origin(minor));
-    for (index_t i = i_lo; i <= i_hi; ++i) policy(i * g.stride[major] + k * g.stride[minor], l);
-    return true;
+  {
+    // A line that stays in one row of voxels along the minor axis -- grid-aligned lines in
+    // particular -- is handled directly: (2.19) is 0/0 for a line on a voxel face (r = r_M =
+    // l/2, beta = 0) and ill-conditioned near it.  The row is the floor of the minor
+    // coordinate, the convention of the other walks; each chord is the column width / |d_major|.
+    const double za = ray.origin(minor) + t0 * ray.dir(minor);
+    const double zb = ray.origin(minor) + t1 * ray.dir(minor);
+    const index_t k = detail::voxel_along(g, minor, za);
+    if (k == detail::voxel_along(g, minor, zb)) {
+      const double inv = 1.0 / std::abs(ray.dir(major));
+      for (index_t i = i_lo; i <= i_hi; ++i) {
+        const double x_lo = std::max(std::min(xa, xb), g.lower(major) + static_cast<double>(i) * l);
+        const double x_hi = std::min(std::max(xa, xb), g.lower(major) + static_cast<double>(i + 1) * l);
+        if (x_hi > x_lo) policy(i * g.stride[major] + k * g.stride[minor], (x_hi - x_lo) * inv);
+      }
+      return true;
+    }
   }
   const double slope = ray.dir(minor) / ray.dir(major);
   for (index_t i = i_lo; i <= i_hi; ++i) {
