@@ -32,7 +32,7 @@ def geometry_to_group(group: h5py.Group, geometry: geom.Geometry) -> None:
     group.attrs["kind"] = type(geometry).__name__
     if type(geometry).__name__ in _IDEAL:
         params = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in geometry.__dict__.items()
-                  if k != "ndim"}
+                  if k != "ndim" and not k.startswith("_")}
         group.attrs["params"] = json.dumps(params)
     group.attrs["detector_shape"] = np.asarray(vg.detector_shape)
     for name in ("det_center", "det_u", "det_v", "source", "ray_direction"):

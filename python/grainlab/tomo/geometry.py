@@ -108,7 +108,15 @@ class Geometry:
     def projection_shape(self) -> tuple[int, ...]:
         return self.vectors().projection_shape
 
-    def vectors(self) -> "VectorGeometry":  # pragma: no cover - abstract
+    def vectors(self) -> "VectorGeometry":
+        """The per-angle sample-frame vectors (computed once; geometries are immutable)."""
+        cached = self.__dict__.get("_vectors")
+        if cached is None:
+            cached = self._make_vectors()
+            object.__setattr__(self, "_vectors", cached)
+        return cached
+
+    def _make_vectors(self) -> "VectorGeometry":  # pragma: no cover - abstract
         raise NotImplementedError
 
     def rays(self, subrays: int = 1):
@@ -303,7 +311,7 @@ class Parallel2D(Geometry):
         object.__setattr__(self, "n_det", _det_count("n_det", self.n_det))
         object.__setattr__(self, "angles", _as_angles(self.angles))
 
-    def vectors(self) -> VectorGeometry:
+    def _make_vectors(self) -> VectorGeometry:
         return _ideal(self.angles, 2, (self.offset, 0.0), (self.pixel_size, 0.0), None, (self.n_det,),
                       direction_lab=(0.0, 1.0))
 
@@ -333,7 +341,7 @@ class Fan2D(Geometry):
     def magnification(self) -> float:
         return self.source_detector / self.source_origin
 
-    def vectors(self) -> VectorGeometry:
+    def _make_vectors(self) -> VectorGeometry:
         return _ideal(self.angles, 2, (self.offset, self.source_detector - self.source_origin),
                       (self.pixel_size, 0.0), None, (self.n_det,), source_lab=(0.0, -self.source_origin))
 
@@ -355,7 +363,7 @@ class Parallel3D(Geometry):
         object.__setattr__(self, "angles", _as_angles(self.angles))
         object.__setattr__(self, "offset", tuple(float(o) for o in self.offset))
 
-    def vectors(self) -> VectorGeometry:
+    def _make_vectors(self) -> VectorGeometry:
         px, py = self.pixel_size
         return _ideal(self.angles, 3, (self.offset[0], self.offset[1], 0.0), (px, 0.0, 0.0), (0.0, py, 0.0),
                       self.detector_shape, direction_lab=(0.0, 0.0, 1.0))
@@ -390,7 +398,7 @@ class ConeBeam3D(Geometry):
     def magnification(self) -> float:
         return self.source_detector / self.source_origin
 
-    def vectors(self) -> VectorGeometry:
+    def _make_vectors(self) -> VectorGeometry:
         px, py = self.pixel_size
         return _ideal(self.angles, 3, (self.offset[0], self.offset[1], self.source_detector - self.source_origin),
                       (px, 0.0, 0.0), (0.0, py, 0.0), self.detector_shape,
