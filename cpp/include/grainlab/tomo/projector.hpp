@@ -28,11 +28,15 @@ template <bool StaticSchedule, int D, class Body>
 inline void for_each_detector_tile(const DetectorGeometry<D>& geo, Body&& body) {
   const index_t n_blocks = (geo.cols + kColumnBlock - 1) / kColumnBlock;
   const index_t n_tiles = geo.n_angles * geo.rows * n_blocks;
+  // Rows outermost, then angles: the stage turns about e_y, so the rays of one detector row
+  // at every angle cross (nearly) the same slab of constant y.  Taking consecutive tiles
+  // along the angles keeps that slab in cache instead of streaming the whole volume from
+  // memory once per angle.
   auto run = [&](index_t tile) {
     const index_t b = tile % n_blocks;
-    const index_t ar = tile / n_blocks;
+    const index_t ra = tile / n_blocks;
     const index_t c0 = b * kColumnBlock;
-    body(ar / geo.rows, ar % geo.rows, c0, std::min(geo.cols, c0 + kColumnBlock));
+    body(ra % geo.n_angles, ra / geo.n_angles, c0, std::min(geo.cols, c0 + kColumnBlock));
   };
   if constexpr (StaticSchedule) {
 #ifdef GRAINLAB_HAS_OPENMP
