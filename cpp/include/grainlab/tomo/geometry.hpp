@@ -20,6 +20,7 @@ struct VoxelGrid {
   Vec<D> h;                         // voxel size per axis
   Vec<D> inv_h;                     // 1 / h, so per-ray set-up multiplies instead of dividing
   Vec<D> lower;                     // lower corner of the grid box
+  Vec<D> upper_corner;              // upper corner (lower + n h), kept to spare per-ray work
 
   // n_xyz: voxel counts in (x, [y,] z) order; first_centre: centre of voxel 0.
   static VoxelGrid make(const index_t* n_xyz, const double* h_xyz, const double* first_centre) {
@@ -32,6 +33,7 @@ struct VoxelGrid {
       g.h(c) = h_xyz[c];
       g.inv_h(c) = 1.0 / h_xyz[c];
       g.lower(c) = first_centre[c] - 0.5 * h_xyz[c];
+      g.upper_corner(c) = g.lower(c) + static_cast<double>(n_xyz[c]) * h_xyz[c];
     }
     return g;
   }
@@ -40,11 +42,7 @@ struct VoxelGrid {
     for (int c = 0; c < D; ++c) s *= n[c];
     return s;
   }
-  Vec<D> upper() const {
-    Vec<D> u;
-    for (int c = 0; c < D; ++c) u(c) = lower(c) + static_cast<double>(n[c]) * h(c);
-    return u;
-  }
+  const Vec<D>& upper() const { return upper_corner; }
 };
 
 // origin + t * dir for t in [t_lo, t_hi]; dir is a unit vector so t is arc length and the

@@ -30,12 +30,14 @@
 namespace grainlab::tomo {
 
 namespace detail {
+// Clamped floor((x - lower) / h).  Truncation equals floor once the argument is known to be
+// non-negative, and avoids std::floor, which baseline x86-64 (no SSE4.1) turns into a call.
 template <int D>
 inline index_t voxel_along(const VoxelGrid<D>& g, int c, double x) {
-  const double f = std::floor((x - g.lower(c)) * g.inv_h(c));
+  const double f = (x - g.lower(c)) * g.inv_h(c);
   if (!(f >= 0.0)) return 0;  // also catches NaN
-  const index_t i = static_cast<index_t>(f);
-  return i < g.n[c] ? i : g.n[c] - 1;
+  if (f >= static_cast<double>(g.n[c])) return g.n[c] - 1;
+  return static_cast<index_t>(f);
 }
 }  // namespace detail
 

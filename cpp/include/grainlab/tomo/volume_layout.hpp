@@ -9,6 +9,7 @@
 // new 4 KiB page at every voxel.
 #pragma once
 
+#include <algorithm>
 #include <cstdlib>
 #include <cstring>
 #include <memory>
@@ -26,15 +27,19 @@ struct FreeDeleter {
   void operator()(void* p) const { std::free(p); }
 };
 
-// Zero-initialised, 2 MiB-aligned storage of n elements; huge pages requested when large.
+// Zero-initialised storage of n elements: cache-line aligned, and 2 MiB-aligned with huge
+// pages requested once it spans at least one huge page.
 template <class T>
 std::unique_ptr<T[], FreeDeleter> allocate_for_tracing(std::size_t n) {
-  constexpr std::size_t kAlign = std::size_t{1} << 21;
-  const std::size_t bytes = ((n * sizeof(T) + kAlign - 1) / kAlign) * kAlign;
-  void* p = std::aligned_alloc(kAlign, bytes > 0 ? bytes : kAlign);
+  constexpr std::size_t kHuge = std::size_t{1} << 21;
+  constexpr std::size_t kLine = 64;
+  const std::size_t raw = std::max<std::size_t>(n * sizeof(T), 1);
+  const std::size_t align = raw >= kHuge ? kHuge : kLine;
+  const std::size_t bytes = ((raw + align - 1) / align) * align;
+  void* p = std::aligned_alloc(align, bytes);
   if (!p) throw std::bad_alloc();
 #ifdef __linux__
-  if (bytes >= kAlign) madvise(p, bytes, MADV_HUGEPAGE);
+  if (align == kHuge) madvise(p, bytes, MADV_HUGEPAGE);
 #endif
   std::memset(p, 0, bytes);
   return std::unique_ptr<T[], FreeDeleter>(static_cast<T*>(p));
