@@ -94,13 +94,22 @@ index_t project_volume(const T* mu, const VoxelGrid<D>& grid, const DetectorGeom
       std::vector<double> p(n_sub);
       for_each_detector_tile<false, D>(geo, [&](index_t a, index_t i, index_t j0, index_t j1) {
         const DetectorRow<D> row(geo, a, i);
+        T* out_row = out + (a * geo.rows + i) * geo.cols;
+        if (n_sub == 1) {  // lumped beam
+          for (index_t j = j0; j < j1; ++j) {
+            ForwardPolicy<T> policy{traced.data.get()};
+            if (walk(row.ray(static_cast<double>(j)), traced.grid, policy)) ++hits;
+            out_row[j] = static_cast<T>(policy.sum);
+          }
+          return;
+        }
         for (index_t j = j0; j < j1; ++j) {
           for (int s = 0; s < n_sub; ++s) {
             ForwardPolicy<T> policy{traced.data.get()};
             if (walk(subray<D>(row, j, s, subrays), traced.grid, policy)) ++hits;
             p[s] = policy.sum;
           }
-          out[(a * geo.rows + i) * geo.cols + j] = static_cast<T>(integrated_beam(p.data(), n_sub));
+          out_row[j] = static_cast<T>(integrated_beam(p.data(), n_sub));
         }
       });
     }
