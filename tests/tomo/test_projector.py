@@ -9,7 +9,7 @@ import pytest
 
 import grainlab
 from grainlab.tomo import (ConeBeam3D, Fan2D, GeometryWarning, Parallel2D, Parallel3D, VectorGeometry, Volume,
-                           backproject, project, stage_rotation)
+                           backproject, naive_chord, project, stage_rotation)
 from grainlab.tomo.phantoms import box_projection
 from tests.conftest import eps
 
@@ -273,6 +273,8 @@ def test_bad_geometries_and_arguments():
         backproject(np.ones((2, 4, 4)), Parallel3D(1.0, (4, 4), [0.0]), vol)
     with pytest.raises(ValueError, match="NaN"):
         backproject(np.full((1, 4, 4), np.nan), Parallel3D(1.0, (4, 4), [0.0]), vol)
+    with pytest.raises(ValueError, match="distance"):
+        naive_chord(-1.0, 0.3)
 
 
 def test_rays_missing_the_volume_warn():
@@ -290,8 +292,7 @@ def test_chord_matches_exact_line_square_intersection(rng):
     l = 1.3
     alpha = rng.uniform(-np.pi, np.pi, size=200)
     r = rng.uniform(0, 0.75 * l, size=200)
-    from grainlab import _core
-    c, _, _ = _core.tomo.chord_2d(r, alpha, l)
+    c, _, _ = naive_chord(r, alpha, l)
     one = Volume(np.ones((1, 1)), l, origin=(0.0, 0.0))
     for k in range(200):
         d = np.array([np.cos(alpha[k]), np.sin(alpha[k])])          # direction (x, z)
@@ -303,17 +304,16 @@ def test_chord_matches_exact_line_square_intersection(rng):
 
 
 def test_chord_gradient_matches_finite_differences(rng):
-    from grainlab import _core
     l = 1.0
     # stay away from the kinks r = r_m, r_M and alpha = k pi/4 where C is not differentiable
     alpha = rng.uniform(0.05, np.pi / 4 - 0.05, size=100) + rng.integers(0, 8, size=100) * np.pi / 4
     r = rng.uniform(0, 0.7, size=100)
-    c, dr, da = _core.tomo.chord_2d(r, alpha, l)
+    c, dr, da = naive_chord(r, alpha, l)
     h = 1e-6
-    cp, _, _ = _core.tomo.chord_2d(r + h, alpha, l)
-    cm, _, _ = _core.tomo.chord_2d(np.maximum(r - h, 0), alpha, l)
-    ap, _, _ = _core.tomo.chord_2d(r, alpha + h, l)
-    am, _, _ = _core.tomo.chord_2d(r, alpha - h, l)
+    cp, _, _ = naive_chord(r + h, alpha, l)
+    cm, _, _ = naive_chord(np.maximum(r - h, 0), alpha, l)
+    ap, _, _ = naive_chord(r, alpha + h, l)
+    am, _, _ = naive_chord(r, alpha - h, l)
     smooth = (np.abs(cp - 2 * c + cm) < 1e-9) & (np.abs(ap - 2 * c + am) < 1e-9) & (r > h)
     assert smooth.sum() > 60
     # central differences: O(h^2) truncation + O(eps/h) round-off ~ 1e-10

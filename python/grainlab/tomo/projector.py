@@ -16,7 +16,7 @@ from .._validation import float_array
 from .geometry import Geometry, VectorGeometry
 from .volume import Volume
 
-__all__ = ["project", "backproject", "METHODS", "GeometryWarning"]
+__all__ = ["project", "backproject", "naive_chord", "METHODS", "GeometryWarning"]
 
 #: Radiological-path algorithms (Table 2.1).  ``naive`` is the closed-form chord (2.19), 2D only.
 METHODS = ("jacobs", "siddon", "naive")
@@ -142,3 +142,24 @@ def backproject(sinogram, geometry: Geometry, volume_like: Volume, method: str =
     data = _core.tomo.backproject_volume(y, list(volume_like.shape), list(volume_like.voxel_size),
                                          list(volume_like.origin), vg, method)
     return Volume(data, volume_like.voxel_size, volume_like.origin)
+
+
+def naive_chord(r, alpha, voxel_size: float = 1.0):
+    """The closed-form chord (2.19)-(2.22) of a square voxel and its analytic gradient.
+
+    ``r``: distance(s) from the voxel centre to the line (>= 0, length unit); ``alpha``: angle(s)
+    of the line to the grid's x axis in **radians** (any value; the square's symmetries fold
+    it).  Returns ``(C, dC/dr, dC/dalpha)`` as arrays of the broadcast shape.  C is not
+    differentiable at r = r_m, r = r_M and alpha = k pi/4; there the derivative of the branch
+    selected by the strict inequalities of (2.19) is returned.  The naive projector sums this
+    chord over the voxels along each ray.
+    """
+    r, alpha = np.broadcast_arrays(np.asarray(r, dtype=np.float64), np.asarray(alpha, dtype=np.float64))
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(alpha))):
+        raise ValueError("r and alpha must be finite")
+    if np.any(r < 0):
+        raise ValueError("r is a distance and must be >= 0")
+    h = float(voxel_size)
+    if not np.isfinite(h) or h <= 0:
+        raise ValueError(f"voxel_size must be positive, got {voxel_size!r}")
+    return _core.tomo.chord_2d(np.ascontiguousarray(r), np.ascontiguousarray(alpha), h)
