@@ -78,27 +78,6 @@ struct DetectorGeometry {
     return p;
   }
 
-  // Parallel beam: the full line through the pixel.  Cone beam: the segment from the source
-  // to the pixel (the detector bounds the physical ray).
-  Ray<D> ray(index_t a, double row, double col) const {
-    const Vec<D> p = pixel_point(a, row, col);
-    Ray<D> r;
-    if (cone) {
-      r.origin = vec(source_or_direction, a);
-      Vec<D> v = p - r.origin;
-      const double len = v.norm();
-      r.dir = v / len;
-      r.t_lo = 0.0;
-      r.t_hi = len;
-    } else {
-      r.origin = p;
-      r.dir = vec(source_or_direction, a);
-      r.t_lo = -kInf;
-      r.t_hi = kInf;
-    }
-    return r;
-  }
-
   // Unit normal of the detector line/plane.
   Vec<D> normal(index_t a) const {
     Vec<D> nrm;
@@ -131,7 +110,8 @@ struct DetectorGeometry {
 };
 
 // The rays of one detector row at one angle: the per-angle vectors are read once per row
-// rather than once per ray.
+// rather than once per ray.  Parallel beam: the full line through the pixel.  Cone beam: the
+// segment from the source to the pixel (the detector bounds the physical ray).
 template <int D>
 struct DetectorRow {
   bool cone;
