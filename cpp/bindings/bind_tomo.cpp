@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "grainlab/tomo/grain_jacobian.hpp"
 #include "grainlab/tomo/grain_projector.hpp"
 #include "grainlab/tomo/projector.hpp"
 #include "grainlab/tomo/ray_walk.hpp"
@@ -180,6 +181,39 @@ py::tuple project_grains_py(const carray<T>& data, const carray<index_t>& offset
   throw std::invalid_argument("grain shapes must be (n, 2) or (n, 3)");
 }
 
+template <int D, class T>
+py::tuple grain_jacobian_d(const carray<T>& data, const carray<index_t>& offsets, const carray<index_t>& shapes,
+                           const carray<double>& first_centres, const carray<double>& centres,
+                           const std::vector<double>& h, const carray<double>& q, const py::object& geometry) {
+  BoundGrains<D, T> gs(data, offsets, shapes, first_centres, centres, h);
+  if (q.ndim() != 2 || q.shape(0) != gs.view.n_grains || q.shape(1) != kGrainDofs<D>)
+    throw std::invalid_argument("q has the wrong shape");
+  BoundGeometry<D> geo(geometry);
+  std::vector<Footprint> fp;
+  std::vector<index_t> block_offsets;
+  std::vector<double> values;
+  {
+    py::gil_scoped_release release;
+    grain_jacobian<D, T>(gs.view, q.data(), geo.view, fp, block_offsets, values);
+  }
+  carray<index_t> off(std::vector<py::ssize_t>{static_cast<py::ssize_t>(block_offsets.size())});
+  std::copy(block_offsets.begin(), block_offsets.end(), off.mutable_data());
+  carray<double> val(std::vector<py::ssize_t>{static_cast<py::ssize_t>(values.size())});
+  std::copy(values.begin(), values.end(), val.mutable_data());
+  return py::make_tuple(footprints_to_array(fp, gs.view.n_grains, geo.view.n_angles), off, val);
+}
+
+template <class T>
+py::tuple grain_jacobian_py(const carray<T>& data, const carray<index_t>& offsets, const carray<index_t>& shapes,
+                            const carray<double>& first_centres, const carray<double>& centres,
+                            const std::vector<double>& h, const carray<double>& q, const py::object& geometry) {
+  if (shapes.ndim() == 2 && shapes.shape(1) == 3)
+    return grain_jacobian_d<3, T>(data, offsets, shapes, first_centres, centres, h, q, geometry);
+  if (shapes.ndim() == 2 && shapes.shape(1) == 2)
+    return grain_jacobian_d<2, T>(data, offsets, shapes, first_centres, centres, h, q, geometry);
+  throw std::invalid_argument("grain shapes must be (n, 2) or (n, 3)");
+}
+
 template <int D>
 carray<index_t> footprints_d(const carray<index_t>& shapes, const carray<double>& first_centres,
                              const carray<double>& centres, const std::vector<double>& h, const carray<double>& q,
@@ -232,6 +266,10 @@ void def_typed(py::module_& m) {
         py::arg("shapes"), py::arg("first_centres"), py::arg("centres"), py::arg("voxel_size"), py::arg("q"),
         py::arg("geometry"), py::arg("method"), py::arg("subrays"),
         "Per-grain Lagrangian projection; returns (projections, footprints).");
+  m.def("grain_jacobian", &grain_jacobian_py<T>, py::arg("data").noconvert(), py::arg("offsets"),
+        py::arg("shapes"), py::arg("first_centres"), py::arg("centres"), py::arg("voxel_size"), py::arg("q"),
+        py::arg("geometry"),
+        "Analytic dP/dq per grain on its footprint (lumped beam); returns (footprints, block offsets, values).");
 }
 
 }  // namespace

@@ -9,7 +9,7 @@ sum over grains (2.10).  Kernel: ``cpp/include/grainlab/tomo/grain_projector.hpp
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
+from scipy import ndimage, sparse
 
 from .. import _core
 from .._validation import float_array
@@ -192,6 +192,41 @@ class GrainSet:
         i lives there (2.34)."""
         vg, q = self._prepare(geometry, q)
         return _core.tomo.grain_footprints(self._shapes_xyz, self._first, self.centres, list(self.voxel_size), q, vg)
+
+    def jacobian(self, geometry: Geometry, q=None) -> sparse.csc_matrix:
+        """Analytic Jacobian dP/dq of :meth:`project` (lumped beam), eq. (2.34).
+
+        Returns a ``scipy.sparse`` CSC matrix of shape ``(n_pixels, n_grains * n_dofs)``: rows are
+        the flattened projection (``projection.ravel()``), column ``i * n_dofs + k`` is the
+        derivative with respect to component k of grain i's motion (u in length units, w in
+        radians).  Grain i's columns are stored on its footprint rectangle only.  Computed in
+        the same traversal as the projection: the attenuation jump at every crossed voxel face
+        times the derivative of that face's crossing parameter, chained through the ray
+        transform (2.11); see ``cpp/include/grainlab/tomo/grain_jacobian.hpp`` (also for the
+        one-sided derivative used on rays through voxel edges, Fig. 2.13).
+        """
+        vg, q = self._prepare(geometry, q)
+        fp, offsets, values = _core.tomo.grain_jacobian(self._data, self._offsets, self._shapes_xyz, self._first,
+                                                        self.centres, list(self.voxel_size), q, vg)
+        nd = self.n_dofs
+        shape = vg.projection_shape
+        rows_n, cols_n = (shape[1], shape[2]) if len(shape) == 3 else (1, shape[1])
+        row_idx, col_idx = [], []
+        for g in range(self.n_grains):
+            pix = []
+            for a in range(vg.n_angles):
+                r0, r1, c0, c1 = fp[g, a]
+                if r1 > r0 and c1 > c0:
+                    ii, jj = np.meshgrid(np.arange(r0, r1), np.arange(c0, c1), indexing="ij")
+                    pix.append(((a * rows_n + ii) * cols_n + jj).ravel())
+            pix = np.concatenate(pix) if pix else np.zeros(0, dtype=np.int64)
+            row_idx.append(np.repeat(pix, nd))
+            col_idx.append(np.tile(g * nd + np.arange(nd), pix.size))
+        rows = np.concatenate(row_idx)
+        cols = np.concatenate(col_idx)
+        assert rows.size == values.size == offsets[-1]
+        n_pixels = int(np.prod(shape))
+        return sparse.csc_matrix((values, (rows, cols)), shape=(n_pixels, self.n_grains * nd))
 
     def __repr__(self) -> str:
         return f"GrainSet(n_grains={self.n_grains}, ndim={self.ndim}, dtype={self.dtype}, voxel_size={self.voxel_size.tolist()})"

@@ -144,18 +144,28 @@ struct DetectorRow {
 
 // Slab clipping of the ray's [t_lo, t_hi] to an axis-aligned box, given 1/d per component
 // (inf where d is 0).  A zero component means the ray runs inside or outside that slab for
-// all t.
+// all t.  entry_axis / exit_axis (optional) receive the axis of the box face where the clipped ray
+// starts / ends, or -1 where it starts / ends at its own t_lo / t_hi (source, detector).
 template <int D>
 inline bool clip_to_box_inv(const Vec<D>& o, const Vec<D>& d, const Vec<D>& inv_d, const Vec<D>& lo,
-                            const Vec<D>& hi, double& t0, double& t1) {
+                            const Vec<D>& hi, double& t0, double& t1, int* entry_axis = nullptr,
+                            int* exit_axis = nullptr) {
+  if (entry_axis) *entry_axis = -1;
+  if (exit_axis) *exit_axis = -1;
   for (int c = 0; c < D; ++c) {
     if (d(c) != 0.0) {
       const double inv = inv_d(c);
       double ta = (lo(c) - o(c)) * inv;
       double tb = (hi(c) - o(c)) * inv;
       if (ta > tb) std::swap(ta, tb);
-      t0 = std::max(t0, ta);
-      t1 = std::min(t1, tb);
+      if (ta > t0) {
+        t0 = ta;
+        if (entry_axis) *entry_axis = c;
+      }
+      if (tb < t1) {
+        t1 = tb;
+        if (exit_axis) *exit_axis = c;
+      }
     } else if (o(c) < lo(c) || o(c) >= hi(c)) {
       // Half-open box, like the voxels: a line running exactly along the upper face belongs
       // to the (absent) next voxel, one along the lower face to the first voxel.

@@ -43,11 +43,22 @@ inline index_t voxel_along(const VoxelGrid<D>& g, int c, double x) {
 
 // ---- Jacobs ------------------------------------------------------------------------------
 // Returns whether the ray met the grid box.
+// Policies with kCrossings = true are also told every voxel face the ray crosses:
+// enter(axis, t, first_voxel), cross(axis, t, voxel_before, voxel_after) and
+// leave(axis, t, last_voxel), axis -1 meaning the ray's own end (source or detector).  That is
+// all the analytic Jacobian needs: P = sum_k mu_k (t_{k+1} - t_k) changes with the ray only
+// through the crossing parameters t_k, each weighted by the attenuation jump at its face.
 template <int D, class Policy>
 inline bool walk_jacobs(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy) {
   const Vec<D> inv_d = ray.dir.cwiseInverse();
   double t0 = ray.t_lo, t1 = ray.t_hi;
-  if (!clip_to_box_inv<D>(ray.origin, ray.dir, inv_d, g.lower, g.upper(), t0, t1)) return false;
+  int entry_axis = -1, exit_axis = -1;
+  if constexpr (Policy::kCrossings) {
+    if (!clip_to_box_inv<D>(ray.origin, ray.dir, inv_d, g.lower, g.upper(), t0, t1, &entry_axis, &exit_axis))
+      return false;
+  } else {
+    if (!clip_to_box_inv<D>(ray.origin, ray.dir, inv_d, g.lower, g.upper(), t0, t1)) return false;
+  }
 
   std::array<double, D> t_next, dt;
   std::array<index_t, D> step, remaining;
@@ -85,6 +96,7 @@ inline bool walk_jacobs(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy
   // loop-carried path of every voxel.  In 3D the axes are taken in the order major (largest
   // |d_c|), then the other two, and the earlier of the two minor crossings is kept up to date,
   // so the common step -- crossing a plane of the major axis -- costs one predictable compare.
+  if constexpr (Policy::kCrossings) policy.enter(entry_axis, t0, lin);
   double t = t0;
   if constexpr (D == 3) {
     const Vec<3> ad = ray.dir.cwiseAbs();
@@ -98,17 +110,20 @@ inline bool walk_jacobs(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy
     for (index_t k = rm + ra + rb; k > 0; --k) {
       if (tm <= t_minor) {
         policy(lin, tm - t);
+        if constexpr (Policy::kCrossings) policy.cross(m, tm, lin, lin + sm);
         t = tm;
         lin += sm;
         tm = (--rm == 0) ? kInf : tm + dtm;
       } else if (ta <= tb) {
         policy(lin, ta - t);
+        if constexpr (Policy::kCrossings) policy.cross(a, ta, lin, lin + sa);
         t = ta;
         lin += sa;
         ta = (--ra == 0) ? kInf : ta + dta;
         t_minor = std::min(ta, tb);
       } else {
         policy(lin, tb - t);
+        if constexpr (Policy::kCrossings) policy.cross(b, tb, lin, lin + sb);
         t = tb;
         lin += sb;
         tb = (--rb == 0) ? kInf : tb + dtb;
@@ -123,11 +138,13 @@ inline bool walk_jacobs(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy
     for (index_t k = rx + ry; k > 0; --k) {
       if (tx <= ty) {
         policy(lin, tx - t);
+        if constexpr (Policy::kCrossings) policy.cross(0, tx, lin, lin + sx);
         t = tx;
         lin += sx;
         tx = (--rx == 0) ? kInf : tx + dtx;
       } else {
         policy(lin, ty - t);
+        if constexpr (Policy::kCrossings) policy.cross(1, ty, lin, lin + sy);
         t = ty;
         lin += sy;
         ty = (--ry == 0) ? kInf : ty + dty;
@@ -135,6 +152,7 @@ inline bool walk_jacobs(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy
     }
   }
   policy(lin, t1 - t);
+  if constexpr (Policy::kCrossings) policy.leave(exit_axis, t1, lin);
   return true;
 }
 
@@ -338,12 +356,14 @@ inline void with_walk(Method method, F&& f) {
 // ---- Policies ----------------------------------------------------------------------------
 template <class T>
 struct ForwardPolicy {
+  static constexpr bool kCrossings = false;
   const T* mu;
   double sum = 0.0;
   void operator()(index_t voxel, double length) { sum += static_cast<double>(mu[voxel]) * length; }
 };
 
 struct AdjointPolicy {
+  static constexpr bool kCrossings = false;
   double* out;
   double value = 0.0;
   void operator()(index_t voxel, double length) { out[voxel] += value * length; }

@@ -1,0 +1,157 @@
+// Analytic Jacobian of the per-grain projection with respect to the grain's motion q_i
+// (thesis (2.34): grain i's columns live on its footprint only).
+//
+// In the grain's reference frame a ray is X(t) = o' + t d' with o' = Omega^T (o - u - x0) + x0
+// and d' = Omega^T d (2.11).  Its radiological path is P = sum_k mu_k (t_{k+1} - t_k); a
+// crossing of a plane X_c = const has t = (X_c - o'_c) / d'_c, so
+//     dP = sum over crossed faces (mu_before - mu_after) * (-(do'_c + t dd'_c) / d'_c),
+// including the entry and exit faces of the grain box (mu = 0 outside).  The traversal gathers
+// g_o = dP/do' and g_d = dP/dd' face by face (JacobianPolicy), and the chain rule through the
+// ray transform gives the 6 (2D: 3) columns:
+//     dP/du = -Omega g_o,   dP/dw_i = (o - u - x0)^T dOmega/dw_i g_o + d^T dOmega/dw_i g_d.
+// P is piecewise smooth: its derivative jumps where the ray passes through a voxel edge or
+// corner and the order of the crossings changes (the singular chords of Fig. 2.13).  There the
+// derivative of the crossing sequence the walk takes -- a one-sided derivative -- is returned;
+// such rays form a set of measure zero.
+#pragma once
+
+#include <cmath>
+#include <vector>
+
+#include "grainlab/common/parallel.hpp"
+#include "grainlab/common/rotation.hpp"
+#include "grainlab/tomo/grain_projector.hpp"
+#include "grainlab/tomo/ray_walk.hpp"
+
+namespace grainlab::tomo {
+
+template <int D, class T>
+struct JacobianPolicy {
+  static constexpr bool kCrossings = true;
+  const T* mu;
+  Vec<D> inv_d;                      // 1 / d' per axis
+  Vec<D> g_o = Vec<D>::Zero();       // dP / do'
+  Vec<D> g_d = Vec<D>::Zero();       // dP / dd'
+  double sum = 0.0;                  // P itself
+
+  void operator()(index_t voxel, double length) { sum += static_cast<double>(mu[voxel]) * length; }
+  void jump(int c, double t, double before, double after) {
+    if (c < 0) return;  // the ray's own end: lab-fixed, independent of q
+    const double s = (before - after) * inv_d(c);
+    g_o(c) -= s;
+    g_d(c) -= s * t;
+  }
+  void enter(int c, double t, index_t v) { jump(c, t, 0.0, static_cast<double>(mu[v])); }
+  void cross(int c, double t, index_t a, index_t b) { jump(c, t, static_cast<double>(mu[a]), static_cast<double>(mu[b])); }
+  void leave(int c, double t, index_t v) { jump(c, t, static_cast<double>(mu[v]), 0.0); }
+};
+
+// dOmega/dw_i for the rotation vector w (Rodrigues (2.12)); closed form away from 0
+// [Gallego & Yezzi 2015], series near 0 where the closed form cancels.
+inline std::array<Mat<3>, 3> rodrigues_derivatives(const Vec<3>& w) {
+  std::array<Mat<3>, 3> out;
+  auto skew = [](const Vec<3>& v) {
+    Mat<3> k;
+    k << 0.0, -v(2), v(1), v(2), 0.0, -v(0), -v(1), v(0), 0.0;
+    return k;
+  };
+  const double theta = w.norm();
+  const Mat<3> k = skew(w);
+  if (theta < 1e-3) {
+    // exp(K) = I + K + K^2/2 + K^3/6 + ...; truncation error ~ theta^3 / 24 < 5e-11
+    for (int i = 0; i < 3; ++i) {
+      const Mat<3> e = skew(Vec<3>::Unit(i));
+      out[i] = e + 0.5 * (e * k + k * e) + (e * k * k + k * e * k + k * k * e) / 6.0;
+    }
+    return out;
+  }
+  const Mat<3> omega = rodrigues(w);
+  const Mat<3> i_minus = Mat<3>::Identity() - omega;
+  for (int i = 0; i < 3; ++i) {
+    const Vec<3> v = w.cross(Vec<3>(i_minus.col(i)));
+    out[i] = (w(i) * k + skew(v)) * omega / (theta * theta);
+  }
+  return out;
+}
+
+// Derivatives of the reference-frame ray with respect to q, as a (dof x D) pair.
+template <int D>
+struct RayJacobian {
+  // dP/dq = dodq^T g_o + dddq^T g_d
+  Eigen::Matrix<double, kGrainDofs<D>, D> do_dq;
+  Eigen::Matrix<double, kGrainDofs<D>, D> dd_dq;
+};
+
+template <int D>
+RayJacobian<D> ray_jacobian(const GrainMotion<D>& m, const Vec<D>& w, const Ray<D>& lab) {
+  RayJacobian<D> r;
+  const Vec<D> v = lab.origin - m.u - m.x0;
+  // d o' / d u = -Omega^T  ->  rows u_c of do_dq are -(Omega^T)^T_c = -Omega row... stored transposed
+  r.do_dq.template topRows<D>() = -m.omega;  // (dP/du = -Omega g_o)
+  r.dd_dq.template topRows<D>().setZero();
+  if constexpr (D == 3) {
+    const auto dom = rodrigues_derivatives(w);
+    for (int i = 0; i < 3; ++i) {
+      r.do_dq.row(3 + i) = (dom[i].transpose() * v).transpose();   // (dOmega_i^T v) . g_o
+      r.dd_dq.row(3 + i) = (dom[i].transpose() * lab.dir).transpose();
+    }
+  } else {
+    const double c = std::cos(w(0)), s = std::sin(w(0));
+    Mat<2> dom;
+    dom << -s, c, -c, -s;
+    r.do_dq.row(2) = (dom.transpose() * v).transpose();
+    r.dd_dq.row(2) = (dom.transpose() * lab.dir).transpose();
+  }
+  return r;
+}
+
+// Jacobian blocks: for grain g, angle a, every pixel of its footprint rectangle in row-major
+// order, kGrainDofs values dP/dq_g.  offsets[g] is the first value of grain g.  Lumped beam.
+template <int D, class T>
+void grain_jacobian(const GrainSetView<D, T>& gs, const double* q, const DetectorGeometry<D>& geo,
+                    std::vector<Footprint>& fp, std::vector<index_t>& offsets, std::vector<double>& values) {
+  constexpr int nd = kGrainDofs<D>;
+  const auto motions = grain_motions(gs, q);
+  fp = grain_footprints(gs, motions, geo);
+  offsets.assign(static_cast<std::size_t>(gs.n_grains + 1), 0);
+  for (index_t g = 0; g < gs.n_grains; ++g) {
+    index_t area = 0;
+    for (index_t a = 0; a < geo.n_angles; ++a) {
+      const Footprint& f = fp[static_cast<std::size_t>(g * geo.n_angles + a)];
+      area += (f.row1 - f.row0) * (f.col1 - f.col0);
+    }
+    offsets[g + 1] = offsets[g] + area * nd;
+  }
+  values.assign(static_cast<std::size_t>(offsets[gs.n_grains]), 0.0);
+#ifdef GRAINLAB_HAS_OPENMP
+#pragma omp parallel for schedule(dynamic, 1)
+#endif
+  for (index_t g = 0; g < gs.n_grains; ++g) {
+    const VoxelGrid<D> grid = gs.grid(g);
+    const GrainMotion<D>& m = motions[static_cast<std::size_t>(g)];
+    Vec<D> w;
+    if constexpr (D == 3) {
+      w << q[g * nd + 3], q[g * nd + 4], q[g * nd + 5];
+    } else {
+      w << q[g * nd + 2], 0.0;
+    }
+    double* out = values.data() + offsets[g];
+    for (index_t a = 0; a < geo.n_angles; ++a) {
+      const Footprint& f = fp[static_cast<std::size_t>(g * geo.n_angles + a)];
+      for (index_t i = f.row0; i < f.row1; ++i) {
+        const DetectorRow<D> row(geo, a, i);
+        for (index_t j = f.col0; j < f.col1; ++j, out += nd) {
+          const Ray<D> lab = row.ray(static_cast<double>(j));
+          const Ray<D> ref = m.to_reference(lab);
+          JacobianPolicy<D, T> policy{gs.voxels(g), ref.dir.cwiseInverse()};
+          if (!walk_jacobs<D>(ref, grid, policy)) continue;
+          const RayJacobian<D> rj = ray_jacobian<D>(m, w, lab);
+          const Eigen::Matrix<double, nd, 1> dp = rj.do_dq * policy.g_o + rj.dd_dq * policy.g_d;
+          for (int k = 0; k < nd; ++k) out[k] = dp(k);
+        }
+      }
+    }
+  }
+}
+
+}  // namespace grainlab::tomo
