@@ -131,6 +131,18 @@ class GrainSet:
         a, b = self._offsets[i], self._offsets[i + 1]
         return Volume(self._data[a:b].reshape(self._shapes_zyx[i]), self.voxel_size, self._first[i])
 
+    def select(self, indices) -> "GrainSet":
+        """A GrainSet of the grains at ``indices`` (positions, not label values), sharing
+        nothing mutable with this one."""
+        idx = np.atleast_1d(np.asarray(indices, dtype=np.int64))
+        if idx.size == 0 or idx.min() < 0 or idx.max() >= self.n_grains:
+            raise IndexError(f"grain indices must lie in [0, {self.n_grains}), got {indices!r}")
+        chunks = [self._data[self._offsets[i]:self._offsets[i + 1]] for i in idx]
+        offsets = np.concatenate([[0], np.cumsum([c.size for c in chunks])])
+        return GrainSet(np.ascontiguousarray(np.concatenate(chunks)), offsets, self._shapes_zyx[idx],
+                        self._first[idx], self.centres[idx], self.voxel_size, self.labels[idx],
+                        grid_shape=self.grid_shape, grid_origin=self.grid_origin)
+
     def reference_volume(self) -> Volume:
         """The grains pasted back on the full reference grid (background 0)."""
         if self.grid_shape is None:

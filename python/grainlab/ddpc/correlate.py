@@ -1,0 +1,249 @@
+"""D-DPC correlation: grain motions from a few projections (thesis sec. 2.2, 2.5, 3.2).
+
+Minimises F(q, a, b) = sum (P_hat(theta, p; q) - (a P(theta, p) + b))^2, eqs. (2.1) and (2.42),
+over the motions q of all grains and, optionally, the affine gray-level pair (a, b) of
+(2.45)-(2.46), with a Levenberg-Marquardt method:
+
+* Unknowns are scaled so that every one is in length units: rotations enter as w * d with d
+  the grain size (longest bounding-box side), Fig. 2.12.
+* The Jacobian is the analytic one of :meth:`GrainSet.jacobian` (block-sparse, (2.34)) or the
+  thesis's pixel-level finite differences.
+* Each step solves (N + lambda diag N) delta = -A^T r with N = A^T A assembled sparse
+  (grains couple only through overlapping footprints; a and b add two dense columns) and
+  factorised by SuperLU.  Memory grows linearly with the number of grains.
+* Damping follows Nielsen's update (gain ratio rho); stopping on the step (length units and
+  degrees) or the relative decrease of F.
+
+After convergence each grain gets a status and the predicted covariance sigma^2 M_i^-1
+(3.10b) with M_i = J_i^T J_i its 6 x 6 (2D: 3 x 3) Fisher block (3.9a), (3.13).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import linalg as splinalg
+
+from .._validation import float_array
+from ..tomo.geometry import Geometry
+from ..tomo.projector import vector_geometry
+from .grains import GrainSet
+
+__all__ = ["correlate", "CorrelationResult", "STATUS"]
+
+#: Per-grain outcomes.
+STATUS = ("converged", "not converged", "not observable", "left its footprint")
+# Stopping reasons that mean a stationary point was reached; F = 0 to round-off (exact data)
+# ends with "no decrease possible" and is also converged.
+_CONVERGED = ("step below tolerance", "relative decrease of F below tolerance", "cost at round-off level")
+
+
+@dataclass
+class CorrelationResult:
+    """Outcome of :func:`correlate`.
+
+    q : (n_grains, 6) or (n_grains, 3) motions (length unit of the voxel size; radians).
+    a, b : gray-level affine parameters of (2.42) (1 and 0 when not fitted).
+    status : per-grain strings from :data:`STATUS`.
+    iterations : LM iterations; cost : F per accepted iterate (cost[0] at q0).
+    covariance : (n_grains, d, d) predicted covariance sigma^2 M_i^-1 (3.10b); NaN blocks for
+        grains that are not observable.
+    sigma : the noise level used for the covariance (given, or estimated as
+        sqrt(F / (n_pixels - n_unknowns))).
+    """
+
+    q: np.ndarray
+    a: float
+    b: float
+    status: list
+    iterations: int
+    cost: list
+    covariance: np.ndarray
+    sigma: float
+    fisher: np.ndarray = field(repr=False)
+    message: str = ""
+    seconds: float = 0.0
+
+    @property
+    def converged(self) -> bool:
+        return all(s == "converged" for s in self.status)
+
+
+def _scales(grains: GrainSet) -> np.ndarray:
+    """Column scale per unknown: 1 for translations, d (grain size) for rotations (Fig. 2.12),
+    so that the LM variables are (u, w * d), all in length units."""
+    nd = grains.n_dofs
+    nt = grains.ndim
+    s = np.ones((grains.n_grains, nd))
+    s[:, nt:] = grains.size[:, None]
+    return s.ravel()
+
+
+def _fd_jacobian(grains: GrainSet, geometry, q, step: float) -> sparse.csc_matrix:
+    """Pixel-level central finite differences, one grain at a time (the thesis's choice)."""
+    cols = []
+    nd = grains.n_dofs
+    for i in range(grains.n_grains):
+        one = grains.select([i])
+        for k in range(nd):
+            h = step if k < grains.ndim else step / grains.size[i]
+            qp = q[i:i + 1].copy()
+            qm = q[i:i + 1].copy()
+            qp[0, k] += h
+            qm[0, k] -= h
+            cols.append(sparse.csc_matrix(((one.project(geometry, qp) - one.project(geometry, qm)) / (2 * h)).reshape(-1, 1)))
+    return sparse.hstack(cols, format="csc")
+
+
+def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_affine: bool = True,
+              jacobian: str = "analytic", max_iterations: int = 100, step_tolerance: float = 1e-9,
+              rotation_tolerance_deg: float = 1e-7, cost_tolerance: float = 1e-15, sigma: float | None = None,
+              fd_step: float = 1e-4, progress: bool = False) -> CorrelationResult:
+    """Measure the rigid motion of every grain from projections of the deformed state.
+
+    Parameters
+    ----------
+    grains : the reference state (:meth:`GrainSet.from_labels`).
+    geometry : geometry of the deformed-state projections.
+    projections : measured projections P, shape ``geometry.projection_shape``.
+    q0 : initial motions (default 0), shape (n_grains, 6) or (n_grains, 3).
+    gray_affine : also fit a, b of (2.42) (a0 = 1, b0 = 0).
+    jacobian : ``"analytic"`` or ``"finite-difference"`` (central, per grain, step ``fd_step``).
+    step_tolerance : stop when every translation step is below this (length unit) and every
+        rotation step below ``rotation_tolerance_deg`` degrees, or when F decreased by less
+        than ``cost_tolerance`` relative.
+    sigma : noise standard deviation for the covariance; estimated from the residual if None.
+    progress : show a tqdm bar of the iterations.
+    """
+    t_start = time.perf_counter()
+    if not isinstance(grains, GrainSet):
+        raise TypeError(f"grains must be a GrainSet, got {type(grains).__name__}")
+    vg = vector_geometry(geometry, grains.ndim)
+    p_meas = float_array("projections", projections)
+    if p_meas.shape != vg.projection_shape:
+        raise ValueError(f"projections shape {p_meas.shape} does not match the geometry's {vg.projection_shape}")
+    if jacobian not in ("analytic", "finite-difference"):
+        raise ValueError(f"jacobian must be 'analytic' or 'finite-difference', got {jacobian!r}")
+    q = grains._motion(q0).copy()
+    nd = grains.n_dofs
+    nt = grains.ndim
+    n_q = q.size
+    y = p_meas.ravel().astype(np.float64)
+    scale = _scales(grains)
+    a, b = 1.0, 0.0
+
+    def residual(qq, aa, bb):
+        return grains.project(geometry, qq).ravel().astype(np.float64) - (aa * y + bb)
+
+    def jac(qq):
+        if jacobian == "analytic":
+            return grains.jacobian(geometry, qq)
+        return _fd_jacobian(grains, geometry, qq, fd_step)
+
+    r = residual(q, a, b)
+    cost = [float(r @ r)]
+    lam, nu = None, 2.0
+    message = "maximum number of iterations reached"
+    last_step = np.full((grains.n_grains, nd), np.inf)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=max_iterations, desc="D-DPC", unit="it")
+    it = 0
+    jq = None
+    f_floor = 1e-24 * max(float(y @ y), 1e-300)   # F at round-off level of the data
+    for it in range(1, max_iterations + 1):
+        if cost[-1] <= f_floor:
+            message = "cost at round-off level"
+            break
+        if jq is None:
+            jq = jac(q)
+        a_mat = jq @ sparse.diags(scale)
+        if gray_affine:
+            a_mat = sparse.hstack([a_mat, sparse.csc_matrix(np.stack([-y, -np.ones_like(y)], axis=1))], format="csc")
+        n_mat = (a_mat.T @ a_mat).tocsc()
+        g = a_mat.T @ r
+        diag = n_mat.diagonal()
+        # Unknowns whose Jacobian column vanishes (e.g. the translation along a single
+        # parallel beam) are held fixed; their grains end "not observable".
+        active = diag > 1e-14 * max(diag.max(), 1e-300)
+        n_act = n_mat[active][:, active].tocsc()
+        if not diag.max() > 0:
+            message = "the projections do not depend on any unknown (nothing observable)"
+            break
+        if lam is None:
+            lam = 1e-3 * diag.max()
+        while True:
+            delta = np.zeros_like(g)
+            lhs = (n_act + sparse.diags(lam * diag[active])).tocsc()
+            delta[active] = splinalg.spsolve(lhs, -g[active])
+            dq = (delta[:n_q] * scale).reshape(q.shape)
+            q_new = q + dq
+            a_new, b_new = (a + delta[n_q], b + delta[n_q + 1]) if gray_affine else (a, b)
+            r_new = residual(q_new, a_new, b_new)
+            f_new = float(r_new @ r_new)
+            predicted = float(-g @ delta + lam * delta @ (diag * delta))
+            rho = (cost[-1] - f_new) / predicted if predicted > 0 else -1.0
+            if rho > 0:
+                break
+            lam *= nu
+            nu = min(2.0 * nu, 1e6)
+            if lam > 1e30 * diag.max():
+                message = "no decrease of F possible (non-smooth point or singular)"
+                break
+        if rho <= 0:
+            break
+        decrease = cost[-1] - f_new
+        q, a, b, r = q_new, a_new, b_new, r_new
+        cost.append(f_new)
+        last_step = np.abs(dq)
+        lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+        nu = 2.0
+        jq = None
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(F=f"{f_new:.3e}")
+        small_u = np.all(last_step[:, :nt] < step_tolerance)
+        small_w = np.all(np.rad2deg(last_step[:, nt:]) < rotation_tolerance_deg)
+        # Small steps only mean convergence when they are not forced by heavy damping: at a
+        # kink of F (a ray through a voxel edge, Fig. 2.13) or a non-smooth local minimum the
+        # Gauss-Newton model fails, lambda grows and the steps shrink without F being stationary.
+        damped = lam > 1e-2 * diag.max()
+        if small_u and small_w:
+            message = "stalled: steps small only because of heavy damping" if damped else "step below tolerance"
+            break
+        if decrease <= cost_tolerance * max(cost[-2], 1e-300):
+            message = ("stalled: steps small only because of heavy damping" if damped
+                       else "relative decrease of F below tolerance")
+            break
+    if bar is not None:
+        bar.close()
+
+    # Fisher blocks M_i = J_i^T J_i (3.9a), block-diagonal approximation (3.13)
+    jq = grains.jacobian(geometry, q) if jacobian == "analytic" else _fd_jacobian(grains, geometry, q, fd_step)
+    n_unknowns = n_q + (2 if gray_affine else 0)
+    sig = float(sigma) if sigma is not None else float(np.sqrt(cost[-1] / max(y.size - n_unknowns, 1)))
+    fisher = np.zeros((grains.n_grains, nd, nd))
+    cov = np.full((grains.n_grains, nd, nd), np.nan)
+    status = []
+    fp = grains.footprints(geometry, q)
+    in_view = np.any((fp[..., 1] > fp[..., 0]) & (fp[..., 3] > fp[..., 2]), axis=1)
+    for i in range(grains.n_grains):
+        block = jq[:, i * nd:(i + 1) * nd]
+        m = (block.T @ block).toarray()
+        fisher[i] = m
+        s = scale[i * nd:(i + 1) * nd]
+        ms = m * np.outer(s, s)
+        ev = np.linalg.eigvalsh(ms) if np.all(np.isfinite(ms)) else np.array([0.0])
+        if not in_view[i]:
+            status.append("left its footprint")
+        elif ev.max() <= 0 or ev.min() <= 1e-10 * ev.max():
+            status.append("not observable")
+        else:
+            cov[i] = sig ** 2 * np.linalg.inv(m)
+            status.append("converged" if message in _CONVERGED else "not converged")
+    return CorrelationResult(q=q, a=a, b=b, status=status, iterations=it, cost=cost, covariance=cov, sigma=sig,
+                             fisher=fisher, message=message, seconds=time.perf_counter() - t_start)
