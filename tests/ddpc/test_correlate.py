@@ -95,3 +95,20 @@ def test_bad_input(rng):
         correlate(gs, geo, p, q0=np.zeros((2, 6)))
     with pytest.raises(ValueError, match="jacobian"):
         correlate(gs, geo, p, jacobian="numeric")
+
+
+def test_result_round_trips_through_hdf5(tmp_path):
+    rng = np.random.default_rng(1)
+    att, lab = blob_sample(rng, shape=(40, 44), n=2, radius=7.0)
+    gs = GrainSet.from_labels(att, lab, voxel_size=1.0)
+    geo = Parallel2D(1.0, 70, [22.5, 112.5])
+    res = correlate(gs, geo, gs.project(geo, np.array([[0.2, 0.1, 0.01], [0.0, -0.3, 0.02]])))
+    path = tmp_path / "result.h5"
+    res.save(path)
+    with pytest.raises(FileExistsError):
+        res.save(path)
+    back = type(res).load(path)
+    np.testing.assert_array_equal(back.q, res.q)
+    np.testing.assert_array_equal(back.covariance, res.covariance)
+    assert back.status == res.status and back.message == res.message and back.cost == res.cost
+    assert (back.a, back.b, back.iterations) == (res.a, res.b, res.iterations)

@@ -70,6 +70,33 @@ class CorrelationResult:
     def converged(self) -> bool:
         return all(s == "converged" for s in self.status)
 
+    def save(self, path, overwrite: bool = False) -> None:
+        """Write the result to HDF5 (refuses to replace an existing file unless overwrite)."""
+        import os
+
+        import h5py
+
+        if os.path.exists(path) and not overwrite:
+            raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
+        with h5py.File(path, "w") as f:
+            for name in ("q", "covariance", "fisher"):
+                f.create_dataset(name, data=getattr(self, name))
+            f.create_dataset("cost", data=np.asarray(self.cost))
+            f.create_dataset("status", data=np.array(self.status, dtype=h5py.string_dtype()))
+            for name in ("a", "b", "iterations", "sigma", "message", "seconds"):
+                f.attrs[name] = getattr(self, name)
+
+    @classmethod
+    def load(cls, path) -> "CorrelationResult":
+        import h5py
+
+        with h5py.File(path, "r") as f:
+            return cls(q=f["q"][()], a=float(f.attrs["a"]), b=float(f.attrs["b"]),
+                       status=[s.decode() if isinstance(s, bytes) else str(s) for s in f["status"][()]],
+                       iterations=int(f.attrs["iterations"]), cost=list(f["cost"][()]),
+                       covariance=f["covariance"][()], sigma=float(f.attrs["sigma"]), fisher=f["fisher"][()],
+                       message=str(f.attrs["message"]), seconds=float(f.attrs["seconds"]))
+
 
 def _scales(grains: GrainSet) -> np.ndarray:
     """Column scale per unknown: 1 for translations, d (grain size) for rotations (Fig. 2.12),
