@@ -202,7 +202,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
             message = "the projections do not depend on any unknown (nothing observable)"
             break
         if lam is None:
-            lam = 1e-3 * diag.max()
+            lam = 1e-3  # relative to the curvature: the damping matrix is lambda diag(N) (Marquardt)
         while True:
             delta = np.zeros_like(g)
             lhs = (n_act + sparse.diags(lam * diag[active])).tocsc()
@@ -218,7 +218,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
                 break
             lam *= nu
             nu = min(2.0 * nu, 1e6)
-            if lam > 1e30 * diag.max():
+            if lam > 1e16:
                 message = "no decrease of F possible (non-smooth point or singular)"
                 break
         if rho <= 0:
@@ -238,7 +238,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         # Small steps only mean convergence when they are not forced by heavy damping: at a
         # kink of F (a ray through a voxel edge, Fig. 2.13) or a non-smooth local minimum the
         # Gauss-Newton model fails, lambda grows and the steps shrink without F being stationary.
-        damped = lam > 1e-2 * diag.max()
+        damped = lam > 1.0
         if small_u and small_w:
             message = "stalled: steps small only because of heavy damping" if damped else "step below tolerance"
             break
