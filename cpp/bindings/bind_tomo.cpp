@@ -184,7 +184,8 @@ py::tuple project_grains_py(const carray<T>& data, const carray<index_t>& offset
 template <int D, class T>
 py::tuple grain_jacobian_d(const carray<T>& data, const carray<index_t>& offsets, const carray<index_t>& shapes,
                            const carray<double>& first_centres, const carray<double>& centres,
-                           const std::vector<double>& h, const carray<double>& q, const py::object& geometry) {
+                           const std::vector<double>& h, const carray<double>& q, const py::object& geometry,
+                           int subrays) {
   BoundGrains<D, T> gs(data, offsets, shapes, first_centres, centres, h);
   if (q.ndim() != 2 || q.shape(0) != gs.view.n_grains || q.shape(1) != kGrainDofs<D>)
     throw std::invalid_argument("q has the wrong shape");
@@ -194,7 +195,7 @@ py::tuple grain_jacobian_d(const carray<T>& data, const carray<index_t>& offsets
   std::vector<double> values;
   {
     py::gil_scoped_release release;
-    grain_jacobian<D, T>(gs.view, q.data(), geo.view, fp, block_offsets, values);
+    grain_jacobian<D, T>(gs.view, q.data(), geo.view, subrays, fp, block_offsets, values);
   }
   carray<index_t> off(std::vector<py::ssize_t>{static_cast<py::ssize_t>(block_offsets.size())});
   std::copy(block_offsets.begin(), block_offsets.end(), off.mutable_data());
@@ -206,11 +207,12 @@ py::tuple grain_jacobian_d(const carray<T>& data, const carray<index_t>& offsets
 template <class T>
 py::tuple grain_jacobian_py(const carray<T>& data, const carray<index_t>& offsets, const carray<index_t>& shapes,
                             const carray<double>& first_centres, const carray<double>& centres,
-                            const std::vector<double>& h, const carray<double>& q, const py::object& geometry) {
+                            const std::vector<double>& h, const carray<double>& q, const py::object& geometry,
+                            int subrays) {
   if (shapes.ndim() == 2 && shapes.shape(1) == 3)
-    return grain_jacobian_d<3, T>(data, offsets, shapes, first_centres, centres, h, q, geometry);
+    return grain_jacobian_d<3, T>(data, offsets, shapes, first_centres, centres, h, q, geometry, subrays);
   if (shapes.ndim() == 2 && shapes.shape(1) == 2)
-    return grain_jacobian_d<2, T>(data, offsets, shapes, first_centres, centres, h, q, geometry);
+    return grain_jacobian_d<2, T>(data, offsets, shapes, first_centres, centres, h, q, geometry, subrays);
   throw std::invalid_argument("grain shapes must be (n, 2) or (n, 3)");
 }
 
@@ -268,8 +270,8 @@ void def_typed(py::module_& m) {
         "Per-grain Lagrangian projection; returns (projections, footprints).");
   m.def("grain_jacobian", &grain_jacobian_py<T>, py::arg("data").noconvert(), py::arg("offsets"),
         py::arg("shapes"), py::arg("first_centres"), py::arg("centres"), py::arg("voxel_size"), py::arg("q"),
-        py::arg("geometry"),
-        "Analytic dP/dq per grain on its footprint (lumped beam); returns (footprints, block offsets, values).");
+        py::arg("geometry"), py::arg("subrays"),
+        "Analytic dP/dq per grain on its footprint; returns (footprints, block offsets, values).");
 }
 
 }  // namespace

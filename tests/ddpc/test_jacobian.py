@@ -8,8 +8,9 @@ from grainlab.tomo import ConeBeam3D, Fan2D, Parallel2D, Parallel3D
 from tests.ddpc.test_grains import blob_sample
 
 
-def fd_directional(gs, geo, q, dq, eps):
-    return ((gs.project(geo, q + eps * dq) - gs.project(geo, q - eps * dq)) / (2 * eps)).ravel()
+def fd_directional(gs, geo, q, dq, eps, subrays=1):
+    return ((gs.project(geo, q + eps * dq, subrays=subrays) - gs.project(geo, q - eps * dq, subrays=subrays))
+            / (2 * eps)).ravel()
 
 
 @pytest.mark.parametrize("ndim,geometry", [
@@ -71,3 +72,28 @@ def test_jacobian_thread_count_independent(rng, threads):
         grainlab.set_num_threads(n)
         out.append(gs.jacobian(geo, q).toarray())
     assert np.array_equal(out[0], out[1])
+
+
+@pytest.mark.parametrize("ndim", [2, 3])
+def test_integrated_beam_jacobian_matches_finite_differences(rng, ndim):
+    """P = -log(mean_s exp(-P_s)) (3.27): the derivative weighs each sub-ray by its share of the
+    intensity, with P_s summed over all grains first (grains overlap in these projections)."""
+    if ndim == 3:
+        att, lab = blob_sample(rng, n=3, radius=4.0)
+        geo = ConeBeam3D(120.0, 200.0, 1.5, (34, 36), [0.0, 60.0, 120.0])
+    else:
+        att, lab = blob_sample(rng, shape=(30, 34), n=3, radius=4.0)
+        geo = Fan2D(100.0, 160.0, 1.3, 60, [0.0, 50.0, 120.0])
+    gs = GrainSet.from_labels(0.3 * att, lab, voxel_size=1.0)   # attenuation where exp(-P) matters
+    q = rng.uniform(-1, 1, size=(gs.n_grains, gs.n_dofs))
+    q[:, ndim:] *= 0.3
+    jac = gs.jacobian(geo, q, subrays=3)
+    lumped = gs.jacobian(geo, q)
+    # 9 sub-rays per pixel put 9x more rays near a voxel edge within reach of the difference
+    # step than the lumped test; eps = 1e-7 keeps kinks out (round-off ~ 1e-16 * P / eps ~ 1e-8).
+    for _ in range(3):
+        dq = rng.normal(size=q.shape)
+        fd = fd_directional(gs, geo, q, dq, 1e-7, subrays=3)
+        assert np.linalg.norm(jac @ dq.ravel() - fd) <= 1e-6 * np.linalg.norm(fd)
+        # and it is not the lumped-beam derivative
+        assert np.linalg.norm(lumped @ dq.ravel() - fd) > 1e-3 * np.linalg.norm(fd)

@@ -108,7 +108,7 @@ def _scales(grains: GrainSet) -> np.ndarray:
     return s.ravel()
 
 
-def _fd_jacobian(grains: GrainSet, geometry, q, step: float) -> sparse.csc_matrix:
+def _fd_jacobian(grains: GrainSet, geometry, q, step: float, subrays: int = 1) -> sparse.csc_matrix:
     """Pixel-level central finite differences, one grain at a time (the thesis's choice)."""
     cols = []
     nd = grains.n_dofs
@@ -120,14 +120,22 @@ def _fd_jacobian(grains: GrainSet, geometry, q, step: float) -> sparse.csc_matri
             qm = q[i:i + 1].copy()
             qp[0, k] += h
             qm[0, k] -= h
-            cols.append(sparse.csc_matrix(((one.project(geometry, qp) - one.project(geometry, qm)) / (2 * h)).reshape(-1, 1)))
+            # with the integrated beam a grain's pixels also depend on the others: perturb it
+            # inside the whole set
+            if subrays == 1:
+                dp = one.project(geometry, qp) - one.project(geometry, qm)
+            else:
+                qa, qb = q.copy(), q.copy()
+                qa[i], qb[i] = qp[0], qm[0]
+                dp = grains.project(geometry, qa, subrays=subrays) - grains.project(geometry, qb, subrays=subrays)
+            cols.append(sparse.csc_matrix((dp / (2 * h)).reshape(-1, 1)))
     return sparse.hstack(cols, format="csc")
 
 
 def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_affine: bool = True,
               jacobian: str = "analytic", max_iterations: int = 100, step_tolerance: float = 1e-9,
               rotation_tolerance_deg: float = 1e-7, cost_tolerance: float = 1e-15, sigma: float | None = None,
-              fd_step: float = 1e-4, progress: bool = False) -> CorrelationResult:
+              fd_step: float = 1e-4, subrays: int = 1, progress: bool = False) -> CorrelationResult:
     """Measure the rigid motion of every grain from projections of the deformed state.
 
     Parameters
@@ -142,6 +150,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         rotation step below ``rotation_tolerance_deg`` degrees, or when F decreased by less
         than ``cost_tolerance`` relative.
     sigma : noise standard deviation for the covariance; estimated from the residual if None.
+    subrays : the projection model's beam: 1 = lumped, n = n x n integrated sub-rays (3.42).
     progress : show a tqdm bar of the iterations.
     """
     t_start = time.perf_counter()
@@ -162,12 +171,12 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     a, b = 1.0, 0.0
 
     def residual(qq, aa, bb):
-        return grains.project(geometry, qq).ravel().astype(np.float64) - (aa * y + bb)
+        return grains.project(geometry, qq, subrays=subrays).ravel().astype(np.float64) - (aa * y + bb)
 
     def jac(qq):
         if jacobian == "analytic":
-            return grains.jacobian(geometry, qq)
-        return _fd_jacobian(grains, geometry, qq, fd_step)
+            return grains.jacobian(geometry, qq, subrays=subrays)
+        return _fd_jacobian(grains, geometry, qq, fd_step, subrays)
 
     r = residual(q, a, b)
     cost = [float(r @ r)]
@@ -250,7 +259,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         bar.close()
 
     # Fisher blocks M_i = J_i^T J_i (3.9a), block-diagonal approximation (3.13)
-    jq = grains.jacobian(geometry, q) if jacobian == "analytic" else _fd_jacobian(grains, geometry, q, fd_step)
+    jq = jac(q)
     n_unknowns = n_q + (2 if gray_affine else 0)
     sig = float(sigma) if sigma is not None else float(np.sqrt(cost[-1] / max(y.size - n_unknowns, 1)))
     fisher = np.zeros((grains.n_grains, nd, nd))

@@ -205,8 +205,8 @@ class GrainSet:
         vg, q = self._prepare(geometry, q)
         return _core.tomo.grain_footprints(self._shapes_xyz, self._first, self.centres, list(self.voxel_size), q, vg)
 
-    def jacobian(self, geometry: Geometry, q=None) -> sparse.csc_matrix:
-        """Analytic Jacobian dP/dq of :meth:`project` (lumped beam), eq. (2.34).
+    def jacobian(self, geometry: Geometry, q=None, subrays: int = 1) -> sparse.csc_matrix:
+        """Analytic Jacobian dP/dq of :meth:`project` (same ``subrays``), eq. (2.34).
 
         Returns a ``scipy.sparse`` CSC matrix of shape ``(n_pixels, n_grains * n_dofs)``: rows are
         the flattened projection (``projection.ravel()``), column ``i * n_dofs + k`` is the
@@ -215,11 +215,13 @@ class GrainSet:
         the same traversal as the projection: the attenuation jump at every crossed voxel face
         times the derivative of that face's crossing parameter, chained through the ray
         transform (2.11); see ``cpp/include/grainlab/tomo/grain_jacobian.hpp`` (also for the
-        one-sided derivative used on rays through voxel edges, Fig. 2.13).
+        one-sided derivative used on rays through voxel edges, Fig. 2.13).  With the integrated
+        beam each sub-ray's derivative is weighted by its share of the pixel intensity.
         """
+        subrays = check_subrays(subrays)
         vg, q = self._prepare(geometry, q)
         fp, offsets, values = _core.tomo.grain_jacobian(self._data, self._offsets, self._shapes_xyz, self._first,
-                                                        self.centres, list(self.voxel_size), q, vg)
+                                                        self.centres, list(self.voxel_size), q, vg, subrays)
         nd = self.n_dofs
         shape = vg.projection_shape
         rows_n, cols_n = (shape[1], shape[2]) if len(shape) == 3 else (1, shape[1])

@@ -15,6 +15,7 @@
 // such rays form a set of measure zero.
 #pragma once
 
+#include <algorithm>
 #include <cmath>
 #include <vector>
 
@@ -106,11 +107,22 @@ RayJacobian<D> ray_jacobian(const GrainMotion<D>& m, const Vec<D>& w, const Ray<
 }
 
 // Jacobian blocks: for grain g, angle a, every pixel of its footprint rectangle in row-major
-// order, kGrainDofs values dP/dq_g.  offsets[g] is the first value of grain g.  Lumped beam.
+// order, kGrainDofs values dP/dq_g.  offsets[g] is the first value of grain g.
+// Integrated beam (subrays > 1): P = -log(mean_s exp(-P_s)), so dP/dq = sum_s w_s dP_s/dq with
+// w_s = exp(-P_s) / sum_s' exp(-P_s'), the P_s being summed over all grains (one projection
+// pass provides them); lumped beam: w = 1.
 template <int D, class T>
-void grain_jacobian(const GrainSetView<D, T>& gs, const double* q, const DetectorGeometry<D>& geo,
+void grain_jacobian(const GrainSetView<D, T>& gs, const double* q, const DetectorGeometry<D>& geo, int subrays,
                     std::vector<Footprint>& fp, std::vector<index_t>& offsets, std::vector<double>& values) {
   constexpr int nd = kGrainDofs<D>;
+  const int n_sub = subrays_per_pixel<D>(subrays);
+  std::vector<double> paths;
+  if (n_sub > 1) {
+    const index_t n_pix = geo.n_angles * geo.rows * geo.cols;
+    std::vector<T> scratch(static_cast<std::size_t>(n_pix));
+    paths.resize(static_cast<std::size_t>(n_pix * n_sub));
+    project_grains<D, T>(gs, q, geo, Method::jacobs, subrays, scratch.data(), nullptr, paths.data());
+  }
   const auto motions = grain_motions(gs, q);
   fp = grain_footprints(gs, motions, geo);
   offsets.assign(static_cast<std::size_t>(gs.n_grains + 1), 0);
@@ -141,12 +153,23 @@ void grain_jacobian(const GrainSetView<D, T>& gs, const double* q, const Detecto
       for (index_t i = f.row0; i < f.row1; ++i) {
         const DetectorRow<D> row(geo, a, i);
         for (index_t j = f.col0; j < f.col1; ++j, out += nd) {
-          const Ray<D> lab = row.ray(static_cast<double>(j));
-          const Ray<D> ref = m.to_reference(lab);
-          JacobianPolicy<D, T> policy{gs.voxels(g), ref.dir.cwiseInverse()};
-          if (!walk_jacobs<D>(ref, grid, policy)) continue;
-          const RayJacobian<D> rj = ray_jacobian<D>(m, w, lab);
-          const Eigen::Matrix<double, nd, 1> dp = rj.do_dq * policy.g_o + rj.dd_dq * policy.g_d;
+          const double* ps = n_sub > 1 ? paths.data() + ((a * geo.rows + i) * geo.cols + j) * n_sub : nullptr;
+          double p_min = 0.0, norm = 1.0;
+          if (ps) {
+            p_min = *std::min_element(ps, ps + n_sub);
+            norm = 0.0;
+            for (int s = 0; s < n_sub; ++s) norm += std::exp(-(ps[s] - p_min));
+          }
+          Eigen::Matrix<double, nd, 1> dp = Eigen::Matrix<double, nd, 1>::Zero();
+          for (int s = 0; s < n_sub; ++s) {
+            const Ray<D> lab = subray<D>(row, j, s, subrays);
+            const Ray<D> ref = m.to_reference(lab);
+            JacobianPolicy<D, T> policy{gs.voxels(g), ref.dir.cwiseInverse()};
+            if (!walk_jacobs<D>(ref, grid, policy)) continue;
+            const RayJacobian<D> rj = ray_jacobian<D>(m, w, lab);
+            const double weight = ps ? std::exp(-(ps[s] - p_min)) / norm : 1.0;
+            dp += weight * (rj.do_dq * policy.g_o + rj.dd_dq * policy.g_d);
+          }
           for (int k = 0; k < nd; ++k) out[k] = dp(k);
         }
       }

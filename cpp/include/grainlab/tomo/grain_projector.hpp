@@ -205,9 +205,12 @@ inline RowBuckets bucket_rows(const std::vector<Footprint>& fp, index_t n_grains
 }
 
 // out: (n_angles, rows, cols) projection of all grains moved by q (n_grains x dofs).
+// subray_paths (optional): the radiological path of every sub-ray, (n_pixels, n_sub), summed
+// over grains -- what the integrated-beam Jacobian weighs its sub-rays with.
 template <int D, class T>
 void project_grains(const GrainSetView<D, T>& gs, const double* q, const DetectorGeometry<D>& geo,
-                    Method method, int subrays, T* out, std::vector<Footprint>* footprints_out = nullptr) {
+                    Method method, int subrays, T* out, std::vector<Footprint>* footprints_out = nullptr,
+                    double* subray_paths = nullptr) {
   const auto motions = grain_motions(gs, q);
   const auto fp = grain_footprints(gs, motions, geo);
   const RowBuckets buckets = bucket_rows(fp, gs.n_grains, geo.n_angles, geo.rows);
@@ -246,7 +249,9 @@ void project_grains(const GrainSetView<D, T>& gs, const double* q, const Detecto
             }
             p[s] = sum;
           }
-          out[(a * geo.rows + i) * geo.cols + j] = static_cast<T>(integrated_beam(p.data(), n_sub));
+          const index_t pixel = (a * geo.rows + i) * geo.cols + j;
+          if (subray_paths) std::copy(p.begin(), p.end(), subray_paths + pixel * n_sub);
+          out[pixel] = static_cast<T>(integrated_beam(p.data(), n_sub));
         }
       });
     }
