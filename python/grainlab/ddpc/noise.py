@@ -1,0 +1,109 @@
+"""Noise and the statistical error of D-DPC (thesis sec. 3.2).
+
+* :func:`gaussian_noise`: P + N(0, sigma^2) on every pixel, eq. (3.1).
+* :func:`realistic_noise`: the detector model of the thesis: gray levels by Beer-Lambert
+  (3.18)-(3.19), gray-level-dependent noise sigma(G) = sqrt(0.6 G - 2230) + 3.66 (3.16)-(3.17),
+  back to projections (3.20).
+* :func:`fisher`: the per-grain blocks M_i = sum_p dP/dq_i dP/dq_i^T (3.9a), (3.12)-(3.13); the
+  predicted covariance of the measured motion is sigma^2 M_i^-1 (3.10b).
+* :func:`monte_carlo`: repeated correlations of noisy copies of the same projections, started
+  at the truth; returns the empirical covariance of delta q beside the Fisher prediction.
+  Realisations are seeded one by one from a SeedSequence, so results do not depend on the
+  number of workers; the workers are threads (the kernels release the GIL).
+"""
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from .._validation import float_array
+from .correlate import correlate
+from .grains import GrainSet
+
+__all__ = ["gaussian_noise", "detector_sigma", "realistic_noise", "fisher", "monte_carlo"]
+
+
+def gaussian_noise(projections, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """Projections corrupted by independent Gaussian noise of standard deviation sigma (3.1)."""
+    p = float_array("projections", projections)
+    if not (np.isfinite(sigma) and sigma >= 0):
+        raise ValueError(f"sigma must be finite and >= 0, got {sigma!r}")
+    return p + rng.normal(0.0, sigma, size=p.shape).astype(p.dtype)
+
+
+def detector_sigma(gray) -> np.ndarray:
+    """Noise standard deviation of the thesis's detector at gray level G, eq. (3.16).
+
+    Defined for G >= 2230 / 0.6 (about 3717); smaller gray levels raise ValueError."""
+    g = np.asarray(gray, dtype=np.float64)
+    if np.any(0.6 * g < 2230.0):
+        raise ValueError("eq. (3.16) is defined for gray levels G >= 3716.7 only")
+    return np.sqrt(0.6 * g - 2230.0) + 3.66
+
+
+def realistic_noise(projections, g_min: float, g_max: float, rng: np.random.Generator) -> np.ndarray:
+    """Projections corrupted with the detector model of sec. 3.2 ((3.16)-(3.20)).
+
+    The largest projection value is mapped to the detector's darkest gray level ``g_min`` and
+    zero to ``g_max`` (3.19): rho = -log(g_min / g_max) / P_max, G = g_max exp(-rho P) (3.18);
+    each G gets Gaussian noise of standard deviation sigma(G) (3.16)-(3.17); the result is
+    P_N = -log(G_N / g_max) / rho (3.20).
+    """
+    p = float_array("projections", projections)
+    if not (3716.7 <= g_min < g_max):
+        raise ValueError("need 3716.7 <= g_min < g_max (the range where (3.16) holds)")
+    p_max = float(p.max())
+    if not p_max > 0:
+        raise ValueError("projections must contain positive values")
+    rho = -np.log(g_min / g_max) / p_max
+    g = g_max * np.exp(-rho * p.astype(np.float64))
+    g_noisy = g + rng.normal(size=g.shape) * detector_sigma(g)
+    if np.any(g_noisy <= 0):
+        raise ValueError("noise drove a gray level to <= 0; the detector range is too small")
+    return (-np.log(g_noisy / g_max) / rho).astype(p.dtype)
+
+
+def fisher(grains: GrainSet, geometry, q=None, subrays: int = 1) -> np.ndarray:
+    """Per-grain Fisher blocks M_i = J_i^T J_i, shape (n_grains, d, d) (3.9a), (3.13)."""
+    jac = grains.jacobian(geometry, q, subrays=subrays)
+    nd = grains.n_dofs
+    out = np.empty((grains.n_grains, nd, nd))
+    for i in range(grains.n_grains):
+        block = jac[:, i * nd:(i + 1) * nd]
+        out[i] = (block.T @ block).toarray()
+    return out
+
+
+def monte_carlo(grains: GrainSet, geometry, q_true, sigma: float, n_realisations: int = 100, seed: int = 0,
+                workers: int | None = None, subrays: int = 1, **correlate_options) -> dict:
+    """Empirical covariance of the D-DPC error under Gaussian noise, beside its prediction.
+
+    Projections of the grains at ``q_true`` (the projection model itself, so that the only
+    error is the noise) get ``n_realisations`` independent noise draws of standard deviation
+    ``sigma``; each is correlated from ``q_true`` with gray levels fixed.
+
+    Returns a dict: ``dq`` (n_realisations, n_grains, d), ``covariance`` (n_grains, d, d) the
+    empirical covariance, ``predicted`` sigma^2 M_i^-1 (3.10b), ``fisher`` M_i, and
+    ``status`` per realisation.
+    """
+    q_true = grains._motion(q_true)
+    if int(n_realisations) != n_realisations or n_realisations < 2:
+        raise ValueError("n_realisations must be an integer >= 2")
+    clean = grains.project(geometry, q_true, subrays=subrays)
+    seeds = np.random.SeedSequence(seed).spawn(int(n_realisations))
+    options = dict(gray_affine=False, subrays=subrays)
+    options.update(correlate_options)
+
+    def one(ss):
+        noisy = gaussian_noise(clean, sigma, np.random.default_rng(ss))
+        res = correlate(grains, geometry, noisy, q0=q_true, **options)
+        return res.q - q_true, res.status
+
+    with ThreadPoolExecutor(max_workers=workers or 1) as pool:
+        results = list(pool.map(one, seeds))
+    dq = np.stack([r[0] for r in results])
+    m = fisher(grains, geometry, q_true, subrays=subrays)
+    predicted = np.stack([sigma ** 2 * np.linalg.inv(mi) for mi in m])
+    cov = np.stack([np.cov(dq[:, i, :], rowvar=False) for i in range(grains.n_grains)])
+    return {"dq": dq, "covariance": cov, "predicted": predicted, "fisher": m, "status": [r[1] for r in results]}

@@ -1,0 +1,74 @@
+"""Noise models and the Fisher prediction of the D-DPC error (thesis sec. 3.2)."""
+import numpy as np
+import pytest
+
+from grainlab.ddpc import GrainSet
+from grainlab.ddpc.noise import detector_sigma, fisher, gaussian_noise, monte_carlo, realistic_noise
+from grainlab.tomo import Parallel2D
+from grainlab.tomo.phantoms import ellipse_image
+
+
+def test_gaussian_noise_statistics(rng):
+    p = np.zeros((50, 400))
+    n = gaussian_noise(p, 0.3, rng)
+    # sample mean and std of 20 000 draws: standard errors 0.3/141 and 0.3/200
+    assert abs(n.mean()) < 4 * 0.3 / np.sqrt(n.size)
+    assert abs(n.std() - 0.3) < 4 * 0.3 / np.sqrt(2 * n.size)
+    with pytest.raises(ValueError, match="sigma"):
+        gaussian_noise(p, -1.0, rng)
+
+
+def test_detector_model_equations():
+    # (3.16) at two gray levels, by hand
+    assert detector_sigma(10000.0) == pytest.approx(np.sqrt(6000 - 2230) + 3.66)
+    assert detector_sigma(2230 / 0.6) == pytest.approx(3.66)
+    with pytest.raises(ValueError, match="3716"):
+        detector_sigma(1000.0)
+
+
+def test_realistic_noise_maps_range_and_scales_with_gray_level():
+    p = np.tile(np.linspace(0.0, 30.0, 7), (20000, 1))
+    rng = np.random.default_rng(3)
+    pn = realistic_noise(p, 5000.0, 50000.0, rng)
+    # mean preserved to first order; the spread follows sigma(G) / (rho G) from (3.18)-(3.20)
+    rho = -np.log(5000 / 50000) / 30.0
+    g = 50000 * np.exp(-rho * p[0])
+    expected = detector_sigma(g) / (rho * g)
+    np.testing.assert_allclose(pn.std(axis=0), expected, rtol=0.05)   # 20 000 draws: 1 % std error
+    np.testing.assert_allclose(pn.mean(axis=0), p[0], atol=4 * expected.max() / np.sqrt(20000) + 1e-3)
+
+
+def ellipse_grain():
+    """The thesis's check grain: an ellipse of 14 x 30 vox (smooth edges), tilted by 20 degrees."""
+    img = ellipse_image((40, 40), 1.0, 7.0, 15.0, angle_deg=20.0, supersample=4)
+    return GrainSet.from_labels(img, (img > 0).astype(np.int32), 1.0)
+
+
+def test_fisher_blocks_are_jtj(rng):
+    gs = ellipse_grain()
+    geo = Parallel2D(1.0, 60, [22.5, 112.5])
+    q = np.array([[0.3, -0.2, 0.03]])
+    m = fisher(gs, geo, q)
+    j = gs.jacobian(geo, q).toarray()
+    np.testing.assert_allclose(m[0], j.T @ j, rtol=1e-12)
+    assert np.all(np.linalg.eigvalsh(m[0]) > 0)          # two projections: observable
+    m1 = fisher(gs, Parallel2D(1.0, 60, [22.5]), q)
+    ev = np.linalg.eigvalsh(m1[0])
+    assert ev.min() < 1e-8 * ev.max()                      # one projection: singular (3.14)
+
+
+@pytest.mark.slow
+def test_monte_carlo_matches_fisher_prediction():
+    """var(delta q) = sigma^2 M^-1 (3.10b) against 300 noisy correlations.  The sample variance of
+    N draws has a relative standard error sqrt(2 / (N - 1)) = 8 %; we accept 3 of them."""
+    gs = ellipse_grain()
+    geo = Parallel2D(1.0, 60, [22.5, 112.5])
+    q_true = np.array([[0.3, -0.2, np.deg2rad(2.0)]])
+    n = 300
+    out = monte_carlo(gs, geo, q_true, sigma=0.5, n_realisations=n, seed=7, workers=2)
+    ratio = np.diag(out["covariance"][0]) / np.diag(out["predicted"][0])
+    assert np.all(np.abs(ratio - 1) < 3 * np.sqrt(2 / (n - 1))), ratio
+    # deterministic: the same seed gives the same draws whatever the number of workers
+    again = monte_carlo(gs, geo, q_true, sigma=0.5, n_realisations=8, seed=7, workers=1)
+    a = monte_carlo(gs, geo, q_true, sigma=0.5, n_realisations=8, seed=7, workers=2)
+    np.testing.assert_array_equal(again["dq"], a["dq"])
