@@ -37,7 +37,8 @@ __all__ = ["correlate", "CorrelationResult", "STATUS"]
 STATUS = ("converged", "not converged", "not observable", "left its footprint")
 # Stopping reasons that mean a stationary point was reached; F = 0 to round-off (exact data)
 # ends with "no decrease possible" and is also converged.
-_CONVERGED = ("step below tolerance", "relative decrease of F below tolerance", "cost at round-off level")
+_CONVERGED = ("step below tolerance", "relative decrease of F below tolerance", "cost at round-off level",
+              "at the noise floor")
 
 
 @dataclass
@@ -130,6 +131,40 @@ def _fd_jacobian(grains: GrainSet, geometry, q, step: float, subrays: int = 1) -
                 dp = grains.project(geometry, qa, subrays=subrays) - grains.project(geometry, qb, subrays=subrays)
             cols.append(sparse.csc_matrix((dp / (2 * h)).reshape(-1, 1)))
     return sparse.hstack(cols, format="csc")
+
+
+def _stall_or_floor(n_act, g, active, r, n_q: int, nd: int) -> str:
+    """Heavily damped, tiny steps: stationary up to kinks, or stuck?
+
+    With noisy data F is piecewise smooth down to the noise floor, and near its minimum the
+    kinks of Fig. 2.13 keep the damping high.  The undamped Gauss-Newton step is then compared
+    with the statistical uncertainty of each unknown, sigma_hat sqrt(diag M_i^-1) from the
+    per-grain blocks (3.13) with sigma_hat^2 = F / (n - p): if what is left to move is below 10 %
+    of it -- adding at most 1 % to the error variance -- the remaining error is noise, not the
+    solver ("at the noise floor").
+    """
+    g_act = g[active]
+    try:
+        step = -splinalg.spsolve((n_act + sparse.diags(1e-12 * n_act.diagonal())).tocsc(), g_act)
+    except RuntimeError:  # pragma: no cover - singular despite the active set
+        return "stalled: steps small only because of heavy damping"
+    full = np.zeros_like(g)
+    full[active] = step
+    dof = max(r.size - int(active.sum()), 1)
+    sigma2 = float(r @ r) / dof
+    n_dense = n_act.toarray() if n_act.shape[0] <= 6000 else None
+    idx = np.flatnonzero(active)
+    pos = {k: i for i, k in enumerate(idx)}
+    for grain_start in range(0, n_q, nd):
+        ks = [k for k in range(grain_start, grain_start + nd) if k in pos]
+        if not ks:
+            continue
+        sel = [pos[k] for k in ks]
+        block = n_dense[np.ix_(sel, sel)] if n_dense is not None else n_act[sel][:, sel].toarray()
+        std = np.sqrt(sigma2 * np.clip(np.diag(np.linalg.inv(block)), 0, None))
+        if np.any(np.abs(full[ks]) > 0.1 * std):
+            return "stalled: steps small only because of heavy damping"
+    return "at the noise floor"
 
 
 def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_affine: bool = True,
@@ -249,10 +284,10 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         # Gauss-Newton model fails, lambda grows and the steps shrink without F being stationary.
         damped = lam > 1.0
         if small_u and small_w:
-            message = "stalled: steps small only because of heavy damping" if damped else "step below tolerance"
+            message = _stall_or_floor(n_act, g, active, r, n_q, nd) if damped else "step below tolerance"
             break
         if decrease <= cost_tolerance * max(cost[-2], 1e-300):
-            message = ("stalled: steps small only because of heavy damping" if damped
+            message = (_stall_or_floor(n_act, g, active, r, n_q, nd) if damped
                        else "relative decrease of F below tolerance")
             break
     if bar is not None:
