@@ -29,3 +29,19 @@ def test_demo_writes_and_never_overwrites(tmp_path, capsys):
     before = (out / "projections.h5").read_bytes()
     assert main(["demo", "--output", str(out), "--size", "32", "--grains", "2"]) == 2
     assert (out / "projections.h5").read_bytes() == before
+
+
+def test_ddpc_demo_recovers_motions_and_never_overwrites(tmp_path, capsys):
+    from grainlab.ddpc import CorrelationResult
+
+    out = tmp_path / "ddpc"
+    assert main(["ddpc", "demo", "--output", str(out), "--size", "32", "--grains", "3"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["converged"]
+    # data come from the projection model, so a converged solve is exact to round-off
+    assert summary["max_translation_error_vox"] < 1e-8 and summary["max_rotation_error_deg"] < 1e-6
+    res = CorrelationResult.load(out / "ddpc_result.h5")
+    assert res.q.shape == (3, 6)
+    before = (out / "ddpc_result.h5").read_bytes()
+    assert main(["ddpc", "demo", "--output", str(out), "--size", "32", "--grains", "3"]) == 2
+    assert (out / "ddpc_result.h5").read_bytes() == before

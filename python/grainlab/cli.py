@@ -65,6 +65,46 @@ def _demo(args) -> int:
     return 0
 
 
+def _ddpc_demo(args) -> int:
+    """D-DPC on a synthetic 3D sample: reference grains, 4 cone-beam projections of a moved
+    state (gain/offset drift included), correlation, HDF5 result and a PNG of recovered vs
+    true motions."""
+    import grainlab
+    from grainlab.ddpc import GrainSet, correlate
+    from grainlab.plotting import plot_motions
+    from grainlab.tomo import ConeBeam3D
+    from grainlab.tomo.samples import syringe_sample
+
+    out = args.output
+    h5_path = os.path.join(out, "ddpc_result.h5")
+    png_path = os.path.join(out, "ddpc_motions.png")
+    existing = [p for p in (h5_path, png_path) if os.path.exists(p)]
+    if existing and not args.overwrite:
+        print(f"grainlab ddpc demo: {', '.join(existing)} exist; use --overwrite or another --output", file=sys.stderr)
+        return 2
+    volume, labels = syringe_sample(n_grains=args.grains, size=args.size, seed=args.seed)
+    grains = GrainSet.from_labels(volume.data.astype(np.float64), labels, 1.0)
+    rng = np.random.default_rng(args.seed)
+    q_true = np.c_[rng.uniform(-1, 1, (grains.n_grains, 3)), np.deg2rad(rng.uniform(-6, 6, (grains.n_grains, 3)))]
+    # A wide cone (source at 1.1 sample sizes): with voxel grains and the lumped beam, sub-voxel
+    # motion along the axis is seen only by rays crossing horizontal voxel faces (sec. 3.3).
+    n = args.size
+    geometry = ConeBeam3D(1.1 * n, 2.2 * n, 1.0, (int(2.5 * n), int(2.5 * n)), [0.0, 45.0, 90.0, 135.0])
+    measured = 1.05 * grains.project(geometry, q_true) + 0.02      # gain and offset drift (2.42)
+    result = correlate(grains, geometry, measured, gray_affine=True)
+    os.makedirs(out, exist_ok=True)
+    result.save(h5_path, overwrite=args.overwrite)
+    plot_motions(q_true, result.q, path=png_path)
+    err = np.abs(result.q - q_true)
+    print(json.dumps({"output": [h5_path, png_path], "grains": grains.n_grains, "iterations": result.iterations,
+                      "message": result.message, "converged": result.converged,
+                      "max_translation_error_vox": float(err[:, :3].max()),
+                      "max_rotation_error_deg": float(np.rad2deg(err[:, 3:]).max()),
+                      "a": result.a, "b": result.b, "seconds": round(result.seconds, 2),
+                      "threads": grainlab.get_num_threads()}))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="grainlab", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -79,6 +119,15 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--overwrite", action="store_true", help="replace existing demo files")
     p.set_defaults(func=_demo)
+    p = sub.add_parser("ddpc", help="D-DPC commands")
+    ddpc_sub = p.add_subparsers(dest="ddpc_command", required=True)
+    d = ddpc_sub.add_parser("demo", help="correlate grain motions on a synthetic 3D sample; write HDF5 + PNG")
+    d.add_argument("--output", default="grainlab-ddpc-demo")
+    d.add_argument("--size", type=int, default=40, help="voxels per side of the sample (default 40)")
+    d.add_argument("--grains", type=int, default=6)
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--overwrite", action="store_true")
+    d.set_defaults(func=_ddpc_demo)
     args = parser.parse_args(argv)
     return args.func(args)
 
