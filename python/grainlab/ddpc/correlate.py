@@ -133,16 +133,19 @@ def _fd_jacobian(grains: GrainSet, geometry, q, step: float, subrays: int = 1) -
     return sparse.hstack(cols, format="csc")
 
 
-def _stall_or_floor(n_act, g, active, r, n_q: int, nd: int) -> str:
+def _stall_or_floor(n_act, g, active, r, n_q: int, nd: int, sigma: float | None) -> str:
     """Heavily damped, tiny steps: stationary up to kinks, or stuck?
 
     With noisy data F is piecewise smooth down to the noise floor, and near its minimum the
-    kinks of Fig. 2.13 keep the damping high.  The undamped Gauss-Newton step is then compared
-    with the statistical uncertainty of each unknown, sigma_hat sqrt(diag M_i^-1) from the
-    per-grain blocks (3.13) with sigma_hat^2 = F / (n - p): if what is left to move is below 10 %
-    of it -- adding at most 1 % to the error variance -- the remaining error is noise, not the
-    solver ("at the noise floor").
+    kinks of Fig. 2.13 keep the damping high.  When the noise level sigma is known, the
+    undamped Gauss-Newton step is compared with the statistical uncertainty of each unknown,
+    sigma sqrt(diag M_i^-1) from the per-grain blocks (3.13): if what is left to move is below
+    10 % of it -- adding at most 1 % to the error variance -- the remaining error is noise, not
+    the solver ("at the noise floor").  Without a known sigma a stall stays "not converged":
+    sigma estimated from F would also excuse a secondary minimum.
     """
+    if sigma is None:
+        return "stalled: steps small only because of heavy damping"
     g_act = g[active]
     try:
         step = -splinalg.spsolve((n_act + sparse.diags(1e-12 * n_act.diagonal())).tocsc(), g_act)
@@ -150,8 +153,7 @@ def _stall_or_floor(n_act, g, active, r, n_q: int, nd: int) -> str:
         return "stalled: steps small only because of heavy damping"
     full = np.zeros_like(g)
     full[active] = step
-    dof = max(r.size - int(active.sum()), 1)
-    sigma2 = float(r @ r) / dof
+    sigma2 = float(sigma) ** 2
     n_dense = n_act.toarray() if n_act.shape[0] <= 6000 else None
     idx = np.flatnonzero(active)
     pos = {k: i for i, k in enumerate(idx)}
@@ -284,10 +286,10 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         # Gauss-Newton model fails, lambda grows and the steps shrink without F being stationary.
         damped = lam > 1.0
         if small_u and small_w:
-            message = _stall_or_floor(n_act, g, active, r, n_q, nd) if damped else "step below tolerance"
+            message = _stall_or_floor(n_act, g, active, r, n_q, nd, sigma) if damped else "step below tolerance"
             break
         if decrease <= cost_tolerance * max(cost[-2], 1e-300):
-            message = (_stall_or_floor(n_act, g, active, r, n_q, nd) if damped
+            message = (_stall_or_floor(n_act, g, active, r, n_q, nd, sigma) if damped
                        else "relative decrease of F below tolerance")
             break
     if bar is not None:

@@ -92,7 +92,7 @@ def monte_carlo(grains: GrainSet, geometry, q_true, sigma: float, n_realisations
         raise ValueError("n_realisations must be an integer >= 2")
     clean = grains.project(geometry, q_true, subrays=subrays)
     seeds = np.random.SeedSequence(seed).spawn(int(n_realisations))
-    options = dict(gray_affine=False, subrays=subrays)
+    options = dict(gray_affine=False, subrays=subrays, sigma=sigma)
     options.update(correlate_options)
 
     def one(ss):
