@@ -27,20 +27,25 @@ from common import emit, median_time  # noqa: E402  (run as a script from benchm
 
 
 def lattice_sample(per_side: int, rng, spacing: int = 14):
+    """per_side^3 ellipsoidal grains (semi-axes 4-6 vox, random orientation, smooth edges) on a
+    jittered lattice; each grain is voxelised in its own box, so large samples stay cheap."""
     size = per_side * spacing + 4
     vol = np.zeros((size, size, size))
     lab = np.zeros(vol.shape, np.int32)
+    half = 8  # box half-width around each centre, > max semi-axis + jitter
     k = 0
     for i in range(per_side):
         for j in range(per_side):
             for m in range(per_side):
                 k += 1
-                c = np.array([i, j, m]) * spacing - (per_side - 1) * spacing / 2 + rng.uniform(-1, 1, 3)
-                g = ellipsoid_volume(vol.shape, 1.0, rng.uniform(4, 6, 3), center=c,
+                c_idx = 2 + spacing // 2 + np.array([i, j, m]) * spacing          # (x, y, z) index
+                jitter = rng.uniform(-1, 1, 3)
+                box = tuple(slice(ci - half, ci + half) for ci in c_idx[::-1])     # [z, y, x]
+                g = ellipsoid_volume((2 * half,) * 3, 1.0, rng.uniform(4, 6, 3), center=jitter,
                                      rotation=Rotation.random(random_state=rng).as_matrix(),
-                                     mu=rng.uniform(0.8, 1.2), supersample=2)
-                lab[g > 0.4] = k
-                vol += g
+                                     mu=rng.uniform(0.8, 1.2), supersample=2, origin=(-half + 0.5,) * 3)
+                lab[box][g > 0.4] = k
+                vol[box] += g
     return GrainSet.from_labels(vol, lab, 1.0), size
 
 
@@ -48,6 +53,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--grains-per-side", type=int, default=3)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--no-scipy", action="store_true", help="only time grainlab (large samples)")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     gs, size = lattice_sample(args.grains_per_side, rng)
@@ -63,13 +69,20 @@ def main() -> None:
     emit({"name": "ddpc.kernels", "params": params, "project_seconds": t_proj, "jacobian_seconds": t_jac,
           "jacobian_over_projection": t_jac / t_proj, "jacobian_nnz": int(gs.jacobian(geo, q0).nnz)})
 
+    import resource
+
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t = time.perf_counter()
     ours = correlate(gs, geo, p, q0=q0, gray_affine=False)
     t_ours = time.perf_counter() - t
+    params["peak_rss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    params["rss_growth_MiB"] = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024
     err_ours = float(np.abs(ours.q - q_true).max())
     emit({"name": "ddpc.grainlab", "params": params, "seconds": t_ours, "iterations": ours.iterations,
           "final_cost": ours.cost[-1], "max_error": err_ours, "message": ours.message})
 
+    if args.no_scipy:
+        return
     y = p.ravel()
 
     def fun(x):
