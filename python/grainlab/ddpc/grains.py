@@ -225,22 +225,25 @@ class GrainSet:
         nd = self.n_dofs
         shape = vg.projection_shape
         rows_n, cols_n = (shape[1], shape[2]) if len(shape) == 3 else (1, shape[1])
-        row_idx, col_idx = [], []
+        # CSC built directly: the kernel stores grain g's block as [pixel][dof] with its
+        # footprint pixels in increasing flat order, so each column's rows are already sorted.
+        indices, data, counts = [], [], []
         for g in range(self.n_grains):
             pix = []
             for a in range(vg.n_angles):
                 r0, r1, c0, c1 = fp[g, a]
                 if r1 > r0 and c1 > c0:
-                    ii, jj = np.meshgrid(np.arange(r0, r1), np.arange(c0, c1), indexing="ij")
-                    pix.append(((a * rows_n + ii) * cols_n + jj).ravel())
+                    rr = (a * rows_n + np.arange(r0, r1))[:, None] * cols_n
+                    pix.append((rr + np.arange(c0, c1)[None, :]).ravel())
             pix = np.concatenate(pix) if pix else np.zeros(0, dtype=np.int64)
-            row_idx.append(np.repeat(pix, nd))
-            col_idx.append(np.tile(g * nd + np.arange(nd), pix.size))
-        rows = np.concatenate(row_idx)
-        cols = np.concatenate(col_idx)
-        assert rows.size == values.size == offsets[-1]
+            block = values[offsets[g]:offsets[g + 1]].reshape(pix.size, nd)
+            indices.append(np.tile(pix, nd))
+            data.append(block.T.ravel())
+            counts.append(np.full(nd, pix.size))
+        indptr = np.concatenate([[0], np.cumsum(np.concatenate(counts))])
         n_pixels = int(np.prod(shape))
-        return sparse.csc_matrix((values, (rows, cols)), shape=(n_pixels, self.n_grains * nd))
+        return sparse.csc_matrix((np.concatenate(data), np.concatenate(indices), indptr),
+                                 shape=(n_pixels, self.n_grains * nd))
 
     def __repr__(self) -> str:
         return f"GrainSet(n_grains={self.n_grains}, ndim={self.ndim}, dtype={self.dtype}, voxel_size={self.voxel_size.tolist()})"
