@@ -13,26 +13,13 @@ kernel's environment so that the committed notebook shows the full-size results.
 """
 from __future__ import annotations
 
-import argparse
-import os
 import sys
-import time
 from pathlib import Path
 
-import nbformat
-from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from nbtools import code, main, md  # noqa: E402
 
-HERE = Path(__file__).resolve().parent
-REPO = HERE.parent
-NOTEBOOK = HERE / "01_projector.ipynb"
-
-
-def md(text: str):
-    return new_markdown_cell(text.strip("\n"))
-
-
-def code(text: str):
-    return new_code_cell(text.strip("\n"))
+NOTEBOOK = Path(__file__).resolve().parent / "01_projector.ipynb"
 
 
 CELLS = [
@@ -444,48 +431,6 @@ about $d^2$ pixels of each projection.
 ]
 
 
-def build() -> nbformat.NotebookNode:
-    nb = new_notebook(cells=CELLS)
-    for i, cell in enumerate(nb.cells):          # stable ids: regenerating gives the same file
-        cell.id = f"cell-{i:02d}"
-    nb.metadata["kernelspec"] = {"display_name": "Python 3 (ipykernel)", "language": "python", "name": "python3"}
-    nb.metadata["language_info"] = {"name": "python"}
-    return nb
-
-
-def kernel_env() -> dict:
-    env = dict(os.environ)
-    env.pop("GRAINLAB_NOTEBOOK_SMALL", None)
-    src = REPO / "python"
-    if list((src / "grainlab").glob("_core*.so")) + list((src / "grainlab").glob("_core*.pyd")):
-        parts = [str(src)] + [os.path.abspath(p) for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
-        env["PYTHONPATH"] = os.pathsep.join(parts)
-    return env
-
-
-def execute(nb: nbformat.NotebookNode) -> None:
-    from nbclient import NotebookClient
-
-    client = NotebookClient(nb, timeout=600, kernel_name="python3", record_timing=False,
-                            resources={"metadata": {"path": str(HERE)}})
-    client.execute(env=kernel_env())
-
-
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--no-execute", action="store_true", help="write the notebook without executing it")
-    parser.add_argument("-o", "--output", type=Path, default=NOTEBOOK, help="output path (default: %(default)s)")
-    args = parser.parse_args(argv)
-    nb = build()
-    if not args.no_execute:
-        t = time.perf_counter()
-        execute(nb)
-        print(f"executed in {time.perf_counter() - t:.1f} s")
-    nbformat.validate(nb)
-    nbformat.write(nb, args.output)
-    print(f"wrote {args.output}")
-    return 0
-
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(CELLS, NOTEBOOK, __doc__.splitlines()[0]))

@@ -11,6 +11,16 @@ import time
 import numpy as np
 
 
+def _refuse_to_overwrite(command: str, paths, overwrite: bool) -> bool:
+    """True (after saying so) when outputs exist and --overwrite was not given: nothing a user
+    saved is replaced silently, and the check comes before any work."""
+    existing = [p for p in paths if os.path.exists(p)]
+    if existing and not overwrite:
+        print(f"{command}: {', '.join(existing)} exist; use --overwrite or another --output", file=sys.stderr)
+        return True
+    return False
+
+
 def _info(args) -> int:
     import grainlab
 
@@ -37,9 +47,7 @@ def _demo(args) -> int:
     out = args.output
     h5_path = os.path.join(out, "projections.h5")
     png_path = os.path.join(out, "projections.png")
-    existing = [p for p in (h5_path, png_path) if os.path.exists(p)]
-    if existing and not args.overwrite:
-        print(f"grainlab demo: {', '.join(existing)} exist; use --overwrite or another --output", file=sys.stderr)
+    if _refuse_to_overwrite("grainlab demo", (h5_path, png_path), args.overwrite):
         return 2
     t0 = time.perf_counter()
     volume, labels = syringe_sample(n_grains=args.grains, size=args.size, seed=args.seed)
@@ -78,9 +86,7 @@ def _ddpc_demo(args) -> int:
     out = args.output
     h5_path = os.path.join(out, "ddpc_result.h5")
     png_path = os.path.join(out, "ddpc_motions.png")
-    existing = [p for p in (h5_path, png_path) if os.path.exists(p)]
-    if existing and not args.overwrite:
-        print(f"grainlab ddpc demo: {', '.join(existing)} exist; use --overwrite or another --output", file=sys.stderr)
+    if _refuse_to_overwrite("grainlab ddpc demo", (h5_path, png_path), args.overwrite):
         return 2
     volume, labels = syringe_sample(n_grains=args.grains, size=args.size, seed=args.seed)
     grains = GrainSet.from_labels(volume.data.astype(np.float64), labels, 1.0)
