@@ -5,11 +5,7 @@ Usage, from anywhere::
     python notebooks/make_01_projector.py               # write + execute at full size
     python notebooks/make_01_projector.py --no-execute  # write the cells only
 
-Execution runs a ``python3`` Jupyter kernel (nbclient) with the notebooks folder as working
-directory.  If the source tree holds a built extension (``python/grainlab/_core*.so``, the
-development build of ``build/dev``), ``python/`` is put first on the kernel's ``PYTHONPATH``;
-otherwise the installed grainlab is used.  ``GRAINLAB_NOTEBOOK_SMALL`` is removed from the
-kernel's environment so that the committed notebook shows the full-size results.
+How it is executed (kernel, PYTHONPATH, full size): see ``notebooks/nbtools.py``.
 """
 from __future__ import annotations
 

@@ -26,9 +26,8 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import linalg as splinalg
 
-from .._validation import float_array
 from ..tomo.geometry import Geometry
-from ..tomo.projector import vector_geometry
+from ..tomo.projector import check_projection_data, vector_geometry
 from .grains import GrainSet
 
 __all__ = ["correlate", "CorrelationResult", "STATUS"]
@@ -194,9 +193,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     if not isinstance(grains, GrainSet):
         raise TypeError(f"grains must be a GrainSet, got {type(grains).__name__}")
     vg = vector_geometry(geometry, grains.ndim)
-    p_meas = float_array("projections", projections)
-    if p_meas.shape != vg.projection_shape:
-        raise ValueError(f"projections shape {p_meas.shape} does not match the geometry's {vg.projection_shape}")
+    p_meas = check_projection_data("projections", projections, vg)
     if jacobian not in ("analytic", "finite-difference"):
         raise ValueError(f"jacobian must be 'analytic' or 'finite-difference', got {jacobian!r}")
     q = grains._motion(q0).copy()
@@ -295,8 +292,10 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     if bar is not None:
         bar.close()
 
-    # Fisher blocks M_i = J_i^T J_i (3.9a), block-diagonal approximation (3.13)
-    jq = jac(q)
+    # Fisher blocks M_i = J_i^T J_i (3.9a), block-diagonal approximation (3.13); the Jacobian
+    # of the last iterate is reused when the loop ended before accepting a new one
+    if jq is None:
+        jq = jac(q)
     n_unknowns = n_q + (2 if gray_affine else 0)
     sig = float(sigma) if sigma is not None else float(np.sqrt(cost[-1] / max(y.size - n_unknowns, 1)))
     fisher = np.zeros((grains.n_grains, nd, nd))

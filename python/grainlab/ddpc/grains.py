@@ -15,7 +15,7 @@ from .. import _core
 from .._validation import float_array
 from ..tomo.geometry import Geometry
 from ..tomo.projector import check_method, check_subrays, check_detector_beyond, vector_geometry
-from ..tomo.volume import Volume
+from ..tomo.volume import Volume, box_corners
 
 __all__ = ["GrainSet"]
 
@@ -173,8 +173,7 @@ class GrainSet:
         """Corners of the moved bounding boxes, shape (n, 2^d, d): x = Omega (X - x0) + u + x0."""
         q = self._motion(q)
         d = self.ndim
-        idx = (np.arange(2 ** d)[:, None] >> np.arange(d)[None, :]) & 1
-        corners = np.where(idx[None] == 1, self.upper[:, None, :], self.lower[:, None, :])
+        corners = box_corners(self.lower, self.upper)
         rot = rotation_tensors(q[:, d:], d)
         return np.einsum("nij,ncj->nci", rot, corners - self.centres[:, None, :]) + (self.centres + q[:, :d])[:, None, :]
 

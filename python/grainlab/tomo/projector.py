@@ -14,7 +14,7 @@ import numpy as np
 from .. import _core
 from .._validation import float_array
 from .geometry import Geometry, VectorGeometry
-from .volume import Volume
+from .volume import Volume, box_corners
 
 __all__ = ["project", "backproject", "naive_chord", "METHODS", "GeometryWarning"]
 
@@ -53,10 +53,12 @@ def vector_geometry(geometry: Geometry, ndim: int) -> VectorGeometry:
     return vg
 
 
-def _box_corners(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    d = lower.shape[-1]
-    idx = (np.arange(2 ** d)[:, None] >> np.arange(d)[None, :]) & 1
-    return np.where(idx == 1, upper, lower)
+def check_projection_data(name: str, data, vg: VectorGeometry) -> np.ndarray:
+    """Validated float array of the geometry's projection shape."""
+    y = float_array(name, data)
+    if y.shape != vg.projection_shape:
+        raise ValueError(f"{name} shape {y.shape} does not match the geometry's {vg.projection_shape}")
+    return y
 
 
 def check_source_outside(vg: VectorGeometry, lower: np.ndarray, upper: np.ndarray, what: str) -> None:
@@ -77,7 +79,7 @@ def check_detector_beyond(vg: VectorGeometry, lower: np.ndarray, upper: np.ndarr
     """
     if not vg.is_cone:
         return
-    corners = _box_corners(lower, upper)
+    corners = box_corners(lower, upper)
     if vg.ndim == 3:
         normal = np.cross(vg.det_u, vg.det_v)
     else:
@@ -132,9 +134,7 @@ def backproject(sinogram, geometry: Geometry, volume_like: Volume, method: str =
     if not isinstance(volume_like, Volume):
         raise TypeError(f"volume_like must be a grainlab.tomo.Volume, got {type(volume_like).__name__}")
     vg = vector_geometry(geometry, volume_like.ndim)
-    y = float_array("sinogram", sinogram)
-    if y.shape != vg.projection_shape:
-        raise ValueError(f"sinogram shape {y.shape} does not match the geometry's {vg.projection_shape}")
+    y = check_projection_data("sinogram", sinogram, vg)
     method = check_method(method, volume_like.ndim, volume_like.voxel_size)
     check_source_outside(vg, volume_like.lower, volume_like.upper, "volume")
     check_detector_beyond(vg, volume_like.lower, volume_like.upper, "volume")

@@ -6,6 +6,15 @@ import numpy as np
 from .._validation import float_array, per_axis
 
 
+def box_corners(lower, upper) -> np.ndarray:
+    """Corners of axis-aligned boxes: lower/upper (..., d) -> (..., 2^d, d), corner k taking
+    upper along the axes whose bit is set in k."""
+    lower, upper = np.asarray(lower), np.asarray(upper)
+    d = lower.shape[-1]
+    bits = (np.arange(2 ** d)[:, None] >> np.arange(d)[None, :]) & 1
+    return np.where(bits == 1, upper[..., None, :], lower[..., None, :])
+
+
 class Volume:
     """An attenuation field sampled on a regular grid.
 
@@ -30,13 +39,6 @@ class Volume:
         else:
             self.origin = per_axis("origin", origin, d)
 
-    @classmethod
-    def like(cls, other: "Volume", data=None, dtype=None) -> "Volume":
-        """A volume on the same grid as ``other`` (zeros of ``dtype`` unless data is given)."""
-        if data is None:
-            data = np.zeros(other.shape, dtype=dtype or other.dtype)
-        return cls(data, other.voxel_size, other.origin)
-
     @property
     def ndim(self) -> int:
         return self.data.ndim
@@ -59,17 +61,9 @@ class Volume:
         """Upper corner of the grid box, (x, [y,] z)."""
         return self.lower + np.array(self.shape[::-1]) * self.voxel_size
 
-    def voxel_centres(self, axis: int) -> np.ndarray:
-        """Centres along physical axis ``axis`` (0 = x, 1 = y or z in 2D, ...)."""
-        n = self.shape[::-1][axis]
-        return self.origin[axis] + np.arange(n) * self.voxel_size[axis]
-
     def corners(self) -> np.ndarray:
         """The 2^d corners of the grid box, shape (2^d, d)."""
-        lo, hi = self.lower, self.upper
-        d = self.ndim
-        idx = (np.arange(2 ** d)[:, None] >> np.arange(d)[None, :]) & 1
-        return np.where(idx == 1, hi, lo)
+        return box_corners(self.lower, self.upper)
 
     def __repr__(self) -> str:
         return (f"Volume(shape={self.shape}, dtype={self.dtype}, voxel_size={self.voxel_size.tolist()}, "
