@@ -1,89 +1,164 @@
-"""D-DPC solver benchmark: grainlab.ddpc.correlate against scipy.optimize.least_squares on
-the same residual (gray levels fixed), from the same start, with
+"""D-DPC solver benchmark (issue 3): scale, linear solvers, threads, and SciPy side by side.
 
-* SciPy "trf" + finite differences restricted to the Jacobian's sparsity (``jac_sparsity``),
-  i.e. what one would write with SciPy alone, and
-* SciPy "trf" fed our analytic sparse Jacobian (isolates the solver from the derivatives).
+Sample: per_side^3 ellipsoidal grains (irregular star-shaped grains of mean radius ``--radius``,
+i.e. ~20-26 vox diameter by default, with an internal attenuation gradient) on a jittered cubic lattice, each voxelised in its
+own box (``GrainSet.from_volumes``), so 10 000 grains never need the whole volume.  Geometry:
+cone beam, magnification 2, 2-unit pixels (one voxel in the sample plane), detector wide enough
+for the whole rotated sample, 4 projections (0, 45, 90, 135 deg).  Motions: u in [-1, 1] vox,
+w in [-6, 6] deg per component, data from the model (exact zero of F), start at q = 0.
 
-Also times one projection and one Jacobian.  Prints JSON lines (see common.emit).
+Prints JSON lines (common.emit):
 
-    python benchmarks/bench_ddpc.py [--grains-per-side 3] [--repeat 3]
+* ``ddpc.kernels``: one projection, one Jacobian, one J v and J^T r, Jacobian memory.
+* ``ddpc.grainlab``: per linear solver and thread count -- wall time to convergence,
+  iterations, the cost of one LM iteration broken down (projection, Jacobian, linear solve),
+  the extra memory of the solve (peak RSS during correlate minus RSS before), error vs truth.
+* ``ddpc.scipy_*``: ``scipy.optimize.least_squares(method="trf")`` on the same residual from
+  the same start, with finite differences on the Jacobian's sparsity (what SciPy alone offers)
+  and with our analytic Jacobian, and the ratio to grainlab.
+
+    python benchmarks/bench_ddpc.py --grains-per-side 6 --scipy          # 216 grains vs SciPy
+    python benchmarks/bench_ddpc.py --grains-per-side 10 --threads 1,2   # 1000 grains
+    python benchmarks/bench_ddpc.py --grains-per-side 22 --solvers cg    # 10 648 grains
 """
 from __future__ import annotations
 
 import argparse
+import os
+import threading
 import time
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.spatial.transform import Rotation
 
 import grainlab
 from grainlab.ddpc import GrainSet, correlate
-from grainlab.tomo import ConeBeam3D
-from grainlab.tomo.phantoms import ellipsoid_volume
+from grainlab.tomo import ConeBeam3D, Volume
+from grainlab.tomo.phantoms import random_star_grain, star_grain_volume
 
 from common import emit, median_time  # noqa: E402  (run as a script from benchmarks/)
 
 
-def lattice_sample(per_side: int, rng, spacing: int = 14):
-    """per_side^3 ellipsoidal grains (semi-axes 4-6 vox, random orientation, smooth edges) on a
-    jittered lattice; each grain is voxelised in its own box, so large samples stay cheap."""
-    size = per_side * spacing + 4
-    vol = np.zeros((size, size, size))
-    lab = np.zeros(vol.shape, np.int32)
-    half = 8  # box half-width around each centre, > max semi-axis + jitter
-    k = 0
+def lattice_sample(per_side: int, rng, radius=(9.0, 11.0), spacing: int | None = None, dtype=np.float32,
+                   lobes: int = 4, amplitude: float = 0.22, gradient: float = 0.3):
+    """per_side^3 irregular star-shaped grains (``phantoms.random_star_grain``: mean radius in
+    ``radius``, ``lobes`` lumps of up to +-``amplitude``, an internal attenuation gradient, random orientation,
+    partial-volume edges) on a jittered cubic lattice (centre spacing ``spacing``, default
+    2 max radius * 1.2 + 2), as a GrainSet; returns (grains, side length of the sample box)."""
+    lo, hi = radius
+    reach = hi * (1 + lobes * amplitude * 0.5)     # lobes rarely all add up; boxes are cropped
+    spacing = int(spacing or np.ceil(2 * hi * 1.2 + 2))
+    half = int(np.ceil(min(reach, spacing / 2))) + 2
+    size = per_side * spacing
+    volumes = []
     for i in range(per_side):
         for j in range(per_side):
             for m in range(per_side):
-                k += 1
-                c_idx = 2 + spacing // 2 + np.array([i, j, m]) * spacing          # (x, y, z) index
-                jitter = rng.uniform(-1, 1, 3)
-                box = tuple(slice(ci - half, ci + half) for ci in c_idx[::-1])     # [z, y, x]
-                g = ellipsoid_volume((2 * half,) * 3, 1.0, rng.uniform(4, 6, 3), center=jitter,
-                                     rotation=Rotation.random(random_state=rng).as_matrix(),
-                                     mu=rng.uniform(0.8, 1.2), supersample=2, origin=(-half + 0.5,) * 3)
-                lab[box][g > 0.4] = k
-                vol[box] += g
-    return GrainSet.from_labels(vol, lab, 1.0), size
+                centre = (np.array([i, j, m]) + 0.5) * spacing - size / 2 + rng.uniform(-1, 1, 3)
+                corner = np.floor(centre) - half + 0.5                  # voxel centres at k + 0.5
+                grain = random_star_grain(rng, centre - (corner + half - 0.5), rng.uniform(lo, hi), lobes=lobes,
+                                          amplitude=amplitude, gradient=gradient)
+                g = star_grain_volume((2 * half,) * 3, 1.0, grain, supersample=2, origin=(-half + 0.5,) * 3,
+                                      dtype=dtype)
+                volumes.append(Volume(g, 1.0, corner))
+    return GrainSet.from_volumes(volumes), size
+
+
+def bench_geometry(size: float) -> ConeBeam3D:
+    """Cone beam with magnification 2 whose detector holds the whole sample at every angle."""
+    source = 4.0 * size
+    near = source - size / np.sqrt(2)            # closest point of the rotating sample box
+    half_width = 2.0 * source * (size / np.sqrt(2)) / near
+    n = int(np.ceil(half_width)) + 4              # 2-unit pixels: 2 * half_width / 2
+    return ConeBeam3D(source, 2 * source, 2.0, (n, n), [0.0, 45.0, 90.0, 135.0])
+
+
+def rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def peak_rss_during(fn):
+    """Run fn(); return (its result, peak RSS while it ran - RSS before), sampling every 20 ms."""
+    base = rss_bytes()
+    peak = [base]
+    done = threading.Event()
+
+    def watch():
+        while not done.wait(0.02):
+            peak[0] = max(peak[0], rss_bytes())
+
+    t = threading.Thread(target=watch, daemon=True)
+    t.start()
+    try:
+        out = fn()
+    finally:
+        done.set()
+        t.join()
+    peak[0] = max(peak[0], rss_bytes())
+    return out, peak[0] - base
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--grains-per-side", type=int, default=3)
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--no-scipy", action="store_true", help="only time grainlab (large samples)")
+    ap.add_argument("--radius", type=float, nargs=2, default=(9.0, 11.0), help="range of mean grain radii (vox)")
+    ap.add_argument("--solvers", default="cg", help="comma-separated: cg,direct")
+    ap.add_argument("--threads", default="all", help="comma-separated thread counts, 'all' = all cores")
+    ap.add_argument("--repeat", type=int, default=3, help="timed runs of each kernel")
+    ap.add_argument("--scipy", action="store_true", help="also run scipy.optimize.least_squares")
+    ap.add_argument("--max-iterations", type=int, default=100)
     args = ap.parse_args()
+    all_threads = grainlab.get_num_threads()
+    threads = [all_threads if t == "all" else int(t) for t in args.threads.split(",")]
     rng = np.random.default_rng(0)
-    gs, size = lattice_sample(args.grains_per_side, rng)
-    geo = ConeBeam3D(1.6 * size, 3.2 * size, 1.0, (int(1.8 * size),) * 2, [0.0, 45.0, 90.0, 135.0])
+    t = time.perf_counter()
+    gs, size = lattice_sample(args.grains_per_side, rng, tuple(args.radius))
+    t_build = time.perf_counter() - t
+    geo = bench_geometry(size)
     q_true = np.c_[rng.uniform(-1, 1, (gs.n_grains, 3)), np.deg2rad(rng.uniform(-6, 6, (gs.n_grains, 3)))]
     p = gs.project(geo, q_true)
-    q0 = 0.5 * q_true  # inside the basin, so that every solver can reach the exact zero of F
-    params = {"grains": gs.n_grains, "volume": [size] * 3, "detector": list(geo.detector_shape), "angles": 4,
-              "threads": grainlab.get_num_threads()}
+    q0 = np.zeros_like(q_true)
+    params = {"grains": gs.n_grains, "sample_box": size, "grain_size_vox": [float(gs.size.min()), float(gs.size.max())],
+              "grain_voxels_MiB": gs._data.nbytes / 2**20, "detector": list(geo.detector_shape), "angles": 4,
+              "pixels": int(p.size), "build_seconds": t_build}
 
+    grainlab.set_num_threads(all_threads)
+    jac = gs.block_jacobian(geo, q0)
     t_proj, _ = median_time(lambda: gs.project(geo, q0), args.repeat)
-    t_jac, _ = median_time(lambda: gs.jacobian(geo, q0), args.repeat)
-    emit({"name": "ddpc.kernels", "params": params, "project_seconds": t_proj, "jacobian_seconds": t_jac,
-          "jacobian_over_projection": t_jac / t_proj, "jacobian_nnz": int(gs.jacobian(geo, q0).nnz)})
+    t_jac, _ = median_time(lambda: gs.block_jacobian(geo, q0), args.repeat)
+    v = rng.normal(size=jac.shape[1])
+    t_jv, _ = median_time(lambda: jac.matvec(v), args.repeat)
+    t_jtr, _ = median_time(lambda: jac.rmatvec(p), args.repeat)
+    emit({"name": "ddpc.kernels", "params": {**params, "threads": all_threads}, "project_seconds": t_proj,
+          "jacobian_seconds": t_jac, "jv_seconds": t_jv, "jtr_seconds": t_jtr,
+          "jacobian_MiB": jac.nbytes / 2**20, "jacobian_values": int(jac.values.size)})
+    del jac
 
-    import resource
+    t_ours = None
+    for solver in args.solvers.split(","):
+        for nt in threads:
+            grainlab.set_num_threads(nt)
+            t = time.perf_counter()
+            res, extra = peak_rss_during(lambda: correlate(gs, geo, p, q0=q0, gray_affine=False, linear_solver=solver,
+                                                           max_iterations=args.max_iterations))
+            wall = time.perf_counter() - t
+            if t_ours is None or (solver == "cg" and nt == all_threads):
+                t_ours = wall
+            it = max(res.iterations, 1)
+            emit({"name": "ddpc.grainlab", "params": {**params, "threads": nt, "linear_solver": solver},
+                  "seconds": wall, "iterations": res.iterations, "message": res.message,
+                  "final_cost": res.cost[-1], "max_error_translation": float(np.abs(res.q - q_true)[:, :3].max()),
+                  "max_error_rotation_deg": float(np.rad2deg(np.abs(res.q - q_true)[:, 3:]).max()),
+                  "converged_grains": int(sum(s == "converged" for s in res.status)),
+                  "per_iteration_seconds": {k: v / it for k, v in res.timing.items() if k != "cg_iterations_last_step"},
+                  "cg_iterations_last_step": res.timing.get("cg_iterations_last_step"),
+                  "solve_extra_MiB": extra / 2**20})
+    grainlab.set_num_threads(all_threads)
 
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    t = time.perf_counter()
-    ours = correlate(gs, geo, p, q0=q0, gray_affine=False)
-    t_ours = time.perf_counter() - t
-    params["peak_rss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    params["rss_growth_MiB"] = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024
-    err_ours = float(np.abs(ours.q - q_true).max())
-    emit({"name": "ddpc.grainlab", "params": params, "seconds": t_ours, "iterations": ours.iterations,
-          "final_cost": ours.cost[-1], "max_error": err_ours, "message": ours.message})
-
-    if args.no_scipy:
+    if not args.scipy:
         return
-    y = p.ravel()
+    y = p.ravel().astype(np.float64)
 
     def fun(x):
         return gs.project(geo, x.reshape(q0.shape)).ravel() - y

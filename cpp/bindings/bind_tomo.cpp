@@ -6,9 +6,11 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <optional>
 #include <string>
 #include <vector>
 
+#include "grainlab/tomo/block_jacobian.hpp"
 #include "grainlab/tomo/grain_jacobian.hpp"
 #include "grainlab/tomo/grain_projector.hpp"
 #include "grainlab/tomo/projector.hpp"
@@ -185,22 +187,27 @@ template <int D, class T>
 py::tuple grain_jacobian_d(const carray<T>& data, const carray<index_t>& offsets, const carray<index_t>& shapes,
                            const carray<double>& first_centres, const carray<double>& centres,
                            const std::vector<double>& h, const carray<double>& q, const py::object& geometry,
-                           int subrays) {
+                           int subrays, const std::optional<carray<double>>& secant_steps) {
   BoundGrains<D, T> gs(data, offsets, shapes, first_centres, centres, h);
   if (q.ndim() != 2 || q.shape(0) != gs.view.n_grains || q.shape(1) != kGrainDofs<D>)
     throw std::invalid_argument("q has the wrong shape");
+  if (secant_steps && (secant_steps->ndim() != 1 || secant_steps->shape(0) != gs.view.n_grains))
+    throw std::invalid_argument("secant_steps must hold one step per grain");
+  const double* steps = secant_steps ? secant_steps->data() : nullptr;
   BoundGeometry<D> geo(geometry);
   std::vector<Footprint> fp;
   std::vector<index_t> block_offsets;
   std::vector<double> values;
   {
     py::gil_scoped_release release;
-    grain_jacobian<D, T>(gs.view, q.data(), geo.view, subrays, fp, block_offsets, values);
+    grain_jacobian<D, T>(gs.view, q.data(), geo.view, subrays, steps, fp, block_offsets, values);
   }
   carray<index_t> off(std::vector<py::ssize_t>{static_cast<py::ssize_t>(block_offsets.size())});
   std::copy(block_offsets.begin(), block_offsets.end(), off.mutable_data());
-  carray<double> val(std::vector<py::ssize_t>{static_cast<py::ssize_t>(values.size())});
-  std::copy(values.begin(), values.end(), val.mutable_data());
+  // the values can be GiB on large packs: hand the buffer to NumPy instead of copying it
+  auto* owned = new std::vector<double>(std::move(values));
+  py::capsule release_values(owned, [](void* p) { delete static_cast<std::vector<double>*>(p); });
+  carray<double> val(std::vector<py::ssize_t>{static_cast<py::ssize_t>(owned->size())}, owned->data(), release_values);
   return py::make_tuple(footprints_to_array(fp, gs.view.n_grains, geo.view.n_angles), off, val);
 }
 
@@ -208,11 +215,11 @@ template <class T>
 py::tuple grain_jacobian_py(const carray<T>& data, const carray<index_t>& offsets, const carray<index_t>& shapes,
                             const carray<double>& first_centres, const carray<double>& centres,
                             const std::vector<double>& h, const carray<double>& q, const py::object& geometry,
-                            int subrays) {
+                            int subrays, const std::optional<carray<double>>& secant_steps) {
   if (shapes.ndim() == 2 && shapes.shape(1) == 3)
-    return grain_jacobian_d<3, T>(data, offsets, shapes, first_centres, centres, h, q, geometry, subrays);
+    return grain_jacobian_d<3, T>(data, offsets, shapes, first_centres, centres, h, q, geometry, subrays, secant_steps);
   if (shapes.ndim() == 2 && shapes.shape(1) == 2)
-    return grain_jacobian_d<2, T>(data, offsets, shapes, first_centres, centres, h, q, geometry, subrays);
+    return grain_jacobian_d<2, T>(data, offsets, shapes, first_centres, centres, h, q, geometry, subrays, secant_steps);
   throw std::invalid_argument("grain shapes must be (n, 2) or (n, 3)");
 }
 
@@ -270,9 +277,57 @@ void def_typed(py::module_& m) {
         "Per-grain Lagrangian projection; returns (projections, footprints).");
   m.def("grain_jacobian", &grain_jacobian_py<T>, py::arg("data").noconvert(), py::arg("offsets"),
         py::arg("shapes"), py::arg("first_centres"), py::arg("centres"), py::arg("voxel_size"), py::arg("q"),
-        py::arg("geometry"), py::arg("subrays"),
-        "Analytic dP/dq per grain on its footprint; returns (footprints, block offsets, values).");
+        py::arg("geometry"), py::arg("subrays"), py::arg("secant_steps") = py::none(),
+        "dP/dq per grain on its footprint, analytic or (secant_steps given) pixel-level central differences; "
+        "returns (footprints, block offsets, values).");
 }
+
+// Keeps the arrays of a Jacobian alive while the C++ object borrows them.
+class PyBlockJacobian {
+ public:
+  PyBlockJacobian(carray<index_t> footprints, carray<index_t> offsets, carray<double> values,
+                  std::vector<index_t> projection_shape, int dofs)
+      : fp_(std::move(footprints)), off_(std::move(offsets)), val_(std::move(values)),
+        shape_(std::move(projection_shape)), jac_(make(fp_, off_, val_, shape_, dofs)) {}
+
+  carray<double> apply(const carray<double>& v) const {
+    if (v.ndim() != 1 || v.shape(0) != jac_.n_columns()) throw std::invalid_argument("v must have n_grains * dofs entries");
+    carray<double> out(std::vector<py::ssize_t>(shape_.begin(), shape_.end()));
+    py::gil_scoped_release release;
+    jac_.apply(v.data(), out.mutable_data());
+    return out;
+  }
+  carray<double> apply_transpose(const carray<double>& r) const {
+    if (r.size() != jac_.n_pixels()) throw std::invalid_argument("r must have one entry per detector pixel");
+    carray<double> out(std::vector<py::ssize_t>{static_cast<py::ssize_t>(jac_.n_columns())});
+    py::gil_scoped_release release;
+    jac_.apply_transpose(r.data(), out.mutable_data());
+    return out;
+  }
+  carray<double> gram_blocks() const {
+    const py::ssize_t n = fp_.shape(0), d = jac_.dofs();
+    carray<double> out(std::vector<py::ssize_t>{n, d, d});
+    py::gil_scoped_release release;
+    jac_.gram_blocks(out.mutable_data());
+    return out;
+  }
+
+ private:
+  static BlockJacobian make(const carray<index_t>& fp, const carray<index_t>& off, const carray<double>& val,
+                            const std::vector<index_t>& shape, int dofs) {
+    if (fp.ndim() != 3 || fp.shape(2) != 4) throw std::invalid_argument("footprints must be (n_grains, n_angles, 4)");
+    if (off.ndim() != 1 || off.shape(0) != fp.shape(0) + 1) throw std::invalid_argument("offsets must have n_grains + 1 entries");
+    if (val.ndim() != 1 || val.shape(0) != off.data()[fp.shape(0)]) throw std::invalid_argument("values do not match the offsets");
+    if (shape.size() != 2 && shape.size() != 3) throw std::invalid_argument("projection shape must be (angles, cols) or (angles, rows, cols)");
+    const index_t rows = shape.size() == 3 ? shape[1] : 1, cols = shape.back();
+    if (shape[0] != fp.shape(1)) throw std::invalid_argument("footprints and projection shape disagree on the angles");
+    return BlockJacobian(fp.shape(0), fp.shape(1), rows, cols, dofs, fp.data(), off.data(), val.data());
+  }
+  carray<index_t> fp_, off_;
+  carray<double> val_;
+  std::vector<index_t> shape_;
+  BlockJacobian jac_;
+};
 
 }  // namespace
 
@@ -282,6 +337,14 @@ void bind_tomo(py::module_& m) {
   m.def("grain_footprints", &footprints_py, py::arg("shapes"), py::arg("first_centres"), py::arg("centres"),
         py::arg("voxel_size"), py::arg("q"), py::arg("geometry"),
         "Pixel rectangles [row0, row1, col0, col1) of each moved grain, shape (n_grains, n_angles, 4).");
+  py::class_<PyBlockJacobian>(m, "BlockJacobian",
+                              "Products with a grain Jacobian in the layout grain_jacobian returns.")
+      .def(py::init<carray<index_t>, carray<index_t>, carray<double>, std::vector<index_t>, int>(),
+           py::arg("footprints"), py::arg("offsets"), py::arg("values").noconvert(), py::arg("projection_shape"),
+           py::arg("dofs"))
+      .def("apply", &PyBlockJacobian::apply, py::arg("v").noconvert(), "J v, shaped like the projections.")
+      .def("apply_transpose", &PyBlockJacobian::apply_transpose, py::arg("r").noconvert(), "J^T r (flat).")
+      .def("gram_blocks", &PyBlockJacobian::gram_blocks, "Per-grain J_g^T J_g, (n, dofs, dofs).");
   m.def("chord_2d", &chord_2d_py, py::arg("r"), py::arg("alpha"), py::arg("l"),
         "Naive chord C(r, alpha) of a square voxel (2.19) and its derivatives (dC/dr, dC/dalpha).");
 }

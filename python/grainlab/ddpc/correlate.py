@@ -23,15 +23,16 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import sparse
-from scipy.sparse import linalg as splinalg
 
 from ..tomo.geometry import Geometry
 from ..tomo.projector import check_projection_data, vector_geometry
 from .grains import GrainSet
+from .normal_equations import LINEAR_SOLVERS, NormalEquations
 
-__all__ = ["correlate", "CorrelationResult", "STATUS"]
+__all__ = ["JACOBIANS", "STATUS", "CorrelationResult", "correlate"]
 
+#: Jacobian options of :func:`correlate`.
+JACOBIANS = ("secant", "analytic", "finite-difference")
 #: Per-grain outcomes.
 STATUS = ("converged", "not converged", "not observable", "left its footprint")
 # Stopping reasons that mean a stationary point was reached; F = 0 to round-off (exact data)
@@ -47,7 +48,9 @@ class CorrelationResult:
     q : (n_grains, 6) or (n_grains, 3) motions (length unit of the voxel size; radians).
     a, b : gray-level affine parameters of (2.42) (1 and 0 when not fitted).
     status : per-grain strings from :data:`STATUS`.
-    iterations : LM iterations; cost : F per accepted iterate (cost[0] at q0).
+    iterations : LM iterations; cost : F per accepted iterate (cost[0] at q0); damping: the
+        Marquardt lambda with which each accepted step was taken.
+    timing : seconds spent in the projections, Jacobians and linear solves.
     covariance : (n_grains, d, d) predicted covariance sigma^2 M_i^-1 (3.10b); NaN blocks for
         grains that are not observable.
     sigma : the noise level used for the covariance (given, or estimated as
@@ -65,6 +68,8 @@ class CorrelationResult:
     fisher: np.ndarray = field(repr=False)
     message: str = ""
     seconds: float = 0.0
+    timing: dict = field(default_factory=dict)
+    damping: list = field(default_factory=list)
 
     @property
     def converged(self) -> bool:
@@ -108,31 +113,7 @@ def _scales(grains: GrainSet) -> np.ndarray:
     return s.ravel()
 
 
-def _fd_jacobian(grains: GrainSet, geometry, q, step: float, subrays: int = 1) -> sparse.csc_matrix:
-    """Pixel-level central finite differences, one grain at a time (the thesis's choice)."""
-    cols = []
-    nd = grains.n_dofs
-    for i in range(grains.n_grains):
-        one = grains.select([i])
-        for k in range(nd):
-            h = step if k < grains.ndim else step / grains.size[i]
-            qp = q[i:i + 1].copy()
-            qm = q[i:i + 1].copy()
-            qp[0, k] += h
-            qm[0, k] -= h
-            # with the integrated beam a grain's pixels also depend on the others: perturb it
-            # inside the whole set
-            if subrays == 1:
-                dp = one.project(geometry, qp) - one.project(geometry, qm)
-            else:
-                qa, qb = q.copy(), q.copy()
-                qa[i], qb[i] = qp[0], qm[0]
-                dp = grains.project(geometry, qa, subrays=subrays) - grains.project(geometry, qb, subrays=subrays)
-            cols.append(sparse.csc_matrix((dp / (2 * h)).reshape(-1, 1)))
-    return sparse.hstack(cols, format="csc")
-
-
-def _stall_or_floor(n_act, g, active, r, n_q: int, nd: int, sigma: float | None) -> str:
+def _stall_or_floor(ne: NormalEquations, active, sigma: float | None, cg_tolerance: float) -> str:
     """Heavily damped, tiny steps: stationary up to kinks, or stuck?
 
     With noisy data F is piecewise smooth down to the noise floor, and near its minimum the
@@ -143,35 +124,29 @@ def _stall_or_floor(n_act, g, active, r, n_q: int, nd: int, sigma: float | None)
     the solver ("at the noise floor").  Without a known sigma a stall stays "not converged":
     sigma estimated from F would also excuse a secondary minimum.
     """
+    stalled = "stalled: steps small only because of heavy damping"
     if sigma is None:
-        return "stalled: steps small only because of heavy damping"
-    g_act = g[active]
-    try:
-        step = -splinalg.spsolve((n_act + sparse.diags(1e-12 * n_act.diagonal())).tocsc(), g_act)
-    except RuntimeError:  # pragma: no cover - singular despite the active set
-        return "stalled: steps small only because of heavy damping"
-    full = np.zeros_like(g)
-    full[active] = step
-    sigma2 = float(sigma) ** 2
-    n_dense = n_act.toarray() if n_act.shape[0] <= 6000 else None
-    idx = np.flatnonzero(active)
-    pos = {k: i for i, k in enumerate(idx)}
-    for grain_start in range(0, n_q, nd):
-        ks = [k for k in range(grain_start, grain_start + nd) if k in pos]
-        if not ks:
+        return stalled
+    step = ne.solve(1e-12, active, tolerance=cg_tolerance)
+    nd = ne.nd
+    act_q = active[:ne.n_q].reshape(-1, nd)
+    step_q = step[:ne.n_q].reshape(-1, nd)
+    for i in range(act_q.shape[0]):
+        sel = np.flatnonzero(act_q[i])
+        if sel.size == 0:
             continue
-        sel = [pos[k] for k in ks]
-        block = n_dense[np.ix_(sel, sel)] if n_dense is not None else n_act[sel][:, sel].toarray()
-        std = np.sqrt(sigma2 * np.clip(np.diag(np.linalg.inv(block)), 0, None))
-        if np.any(np.abs(full[ks]) > 0.1 * std):
-            return "stalled: steps small only because of heavy damping"
+        block = ne.blocks[i][np.ix_(sel, sel)]
+        std = float(sigma) * np.sqrt(np.clip(np.diag(np.linalg.inv(block)), 0, None))
+        if np.any(np.abs(step_q[i, sel]) > 0.1 * std):
+            return stalled
     return "at the noise floor"
 
 
 def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_affine: bool = True,
-              jacobian: str = "analytic", max_iterations: int = 100, step_tolerance: float = 1e-9,
+              jacobian: str = "secant", max_iterations: int = 100, step_tolerance: float = 1e-9,
               rotation_tolerance_deg: float = 1e-7, cost_tolerance: float = 1e-15, sigma: float | None = None,
-              fd_step: float = 1e-4, subrays: int = 1, progress: bool = False) -> CorrelationResult:
+              fd_step: float = 1e-4, subrays: int = 1, linear_solver: str = "cg", cg_tolerance: float = 1e-10,
+              scale_rotations: bool = True, progress: bool = False) -> CorrelationResult:
     """Measure the rigid motion of every grain from projections of the deformed state.
 
     Parameters
@@ -181,12 +156,26 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     projections : measured projections P, shape ``geometry.projection_shape``.
     q0 : initial motions (default 0), shape (n_grains, 6) or (n_grains, 3).
     gray_affine : also fit a, b of (2.42) (a0 = 1, b0 = 0).
-    jacobian : ``"analytic"`` or ``"finite-difference"`` (central, per grain, step ``fd_step``).
+    jacobian : how dP/dq is computed (all in C++, :meth:`GrainSet.block_jacobian`):
+
+        * ``"secant"`` (default): pixel-level central differences whose step follows the
+          solver -- one voxel at first, then twice each grain's last move, and the analytic
+          derivative once that is below 1e-4 voxel.  The chord model's analytic derivative has
+          spikes ~1 / d'_c on rays nearly parallel to voxel faces (views at 0 and 90 degrees,
+          near the axis of a cone beam), where its linear model holds only over a tiny
+          fraction of a voxel; the secant smooths it over the distance still to go.
+        * ``"analytic"``: the exact derivative of the chord model (2.34).
+        * ``"finite-difference"``: the thesis's pixel-level central differences with a fixed
+          step ``fd_step`` (translations; rotations ``fd_step / d``).
     step_tolerance : stop when every translation step is below this (length unit) and every
         rotation step below ``rotation_tolerance_deg`` degrees, or when F decreased by less
         than ``cost_tolerance`` relative.
     sigma : noise standard deviation for the covariance; estimated from the residual if None.
     subrays : the projection model's beam: 1 = lumped, n = n x n integrated sub-rays (3.42).
+    linear_solver : ``"cg"`` (matrix-free block-preconditioned CG, the default) or ``"direct"``
+        (assembled sparse N, SuperLU), see :mod:`grainlab.ddpc.normal_equations`.
+    cg_tolerance : relative residual at which CG stops.
+    scale_rotations : solve for (u, w d) (Fig. 2.12, default) or for (u, w) unscaled.
     progress : show a tqdm bar of the iterations.
     """
     t_start = time.perf_counter()
@@ -194,29 +183,39 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         raise TypeError(f"grains must be a GrainSet, got {type(grains).__name__}")
     vg = vector_geometry(geometry, grains.ndim)
     p_meas = check_projection_data("projections", projections, vg)
-    if jacobian not in ("analytic", "finite-difference"):
-        raise ValueError(f"jacobian must be 'analytic' or 'finite-difference', got {jacobian!r}")
+    if jacobian not in JACOBIANS:
+        raise ValueError(f"jacobian must be one of {JACOBIANS}, got {jacobian!r}")
+    if linear_solver not in LINEAR_SOLVERS:
+        raise ValueError(f"linear_solver must be one of {LINEAR_SOLVERS}, got {linear_solver!r}")
     q = grains._motion(q0).copy()
     nd = grains.n_dofs
     nt = grains.ndim
     n_q = q.size
     y = p_meas.ravel().astype(np.float64)
-    scale = _scales(grains)
+    scale = _scales(grains) if scale_rotations else np.ones(n_q)
+    gray = np.stack([-y, -np.ones_like(y)], axis=1) if gray_affine else None
     a, b = 1.0, 0.0
 
     def residual(qq, aa, bb):
         return grains.project(geometry, qq, subrays=subrays).ravel().astype(np.float64) - (aa * y + bb)
 
+    h_vox = float(np.max(grains.voxel_size))
+    adaptive = jacobian == "secant"
+    if not (np.isfinite(fd_step) and fd_step > 0):
+        raise ValueError(f"fd_step must be a positive length, got {fd_step!r}")
+    # secant: one voxel at first, then following each grain's steps (see below)
+    steps = np.full(grains.n_grains, h_vox if adaptive else float(fd_step))
+
     def jac(qq):
         if jacobian == "analytic":
-            return grains.jacobian(geometry, qq, subrays=subrays)
-        return _fd_jacobian(grains, geometry, qq, fd_step, subrays)
+            return grains.block_jacobian(geometry, qq, subrays=subrays)
+        return grains.block_jacobian(geometry, qq, subrays=subrays, secant_step=steps)
 
     r = residual(q, a, b)
     cost = [float(r @ r)]
-    lam, nu = None, 2.0
+    damping = []
+    lam, nu = 1e-3, 2.0  # damping relative to the curvature: lambda diag(N) (Marquardt)
     message = "maximum number of iterations reached"
-    last_step = np.full((grains.n_grains, nd), np.inf)
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -224,38 +223,41 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         bar = tqdm(total=max_iterations, desc="D-DPC", unit="it")
     it = 0
     jq = None
-    f_floor = 1e-24 * max(float(y @ y), 1e-300)   # F at round-off level of the data
+    ne = None
+    timing = {"projection": 0.0, "jacobian": 0.0, "linear_solve": 0.0}
+    # F at the round-off level of the projections: each pixel of the model (and of data stored
+    # in the same precision) is rounded to ~eps |P|, so F cannot drop below ~eps^2 |P|^2
+    eps = max(float(np.finfo(grains.dtype).eps), 1e-12)
+    f_floor = eps ** 2 * max(float(y @ y), 1e-300)
     for it in range(1, max_iterations + 1):
         if cost[-1] <= f_floor:
             message = "cost at round-off level"
             break
         if jq is None:
+            t0 = time.perf_counter()
             jq = jac(q)
-        a_mat = jq @ sparse.diags(scale)
-        if gray_affine:
-            a_mat = sparse.hstack([a_mat, sparse.csc_matrix(np.stack([-y, -np.ones_like(y)], axis=1))], format="csc")
-        n_mat = (a_mat.T @ a_mat).tocsc()
-        g = a_mat.T @ r
-        diag = n_mat.diagonal()
+            timing["jacobian"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        ne = NormalEquations(jq, scale, gray, r, linear_solver)
         # Unknowns whose Jacobian column vanishes (e.g. the translation along a single
         # parallel beam) are held fixed; their grains end "not observable".
-        active = diag > 1e-14 * max(diag.max(), 1e-300)
-        n_act = n_mat[active][:, active].tocsc()
-        if not diag.max() > 0:
+        active = ne.active()
+        timing["linear_solve"] += time.perf_counter() - t0
+        if not ne.diag.max() > 0:
             message = "the projections do not depend on any unknown (nothing observable)"
             break
-        if lam is None:
-            lam = 1e-3  # relative to the curvature: the damping matrix is lambda diag(N) (Marquardt)
         while True:
-            delta = np.zeros_like(g)
-            lhs = (n_act + sparse.diags(lam * diag[active])).tocsc()
-            delta[active] = splinalg.spsolve(lhs, -g[active])
+            t0 = time.perf_counter()
+            delta = ne.solve(lam, active, tolerance=cg_tolerance)
+            predicted = ne.model_decrease(delta)
+            timing["linear_solve"] += time.perf_counter() - t0
             dq = (delta[:n_q] * scale).reshape(q.shape)
             q_new = q + dq
             a_new, b_new = (a + delta[n_q], b + delta[n_q + 1]) if gray_affine else (a, b)
+            t0 = time.perf_counter()
             r_new = residual(q_new, a_new, b_new)
+            timing["projection"] += time.perf_counter() - t0
             f_new = float(r_new @ r_new)
-            predicted = float(-g @ delta + lam * delta @ (diag * delta))
             rho = (cost[-1] - f_new) / predicted if predicted > 0 else -1.0
             if rho > 0:
                 break
@@ -269,7 +271,14 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         decrease = cost[-1] - f_new
         q, a, b, r = q_new, a_new, b_new, r_new
         cost.append(f_new)
+        damping.append(lam)
         last_step = np.abs(dq)
+        if adaptive:
+            # the secant's smoothing length follows the steps: twice each grain's last move, at
+            # most a voxel; below 1e-4 voxel the secant is the local derivative up to the kinks
+            # and the analytic derivative, 13 times cheaper, is used (step 0 in the kernel)
+            moved = np.max(np.c_[last_step[:, :nt], last_step[:, nt:] * grains.size[:, None]], axis=1)
+            steps = np.where(2.0 * moved < 1e-4 * h_vox, 0.0, np.minimum(2.0 * moved, h_vox))
         lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
         nu = 2.0
         jq = None
@@ -283,14 +292,16 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         # Gauss-Newton model fails, lambda grows and the steps shrink without F being stationary.
         damped = lam > 1.0
         if small_u and small_w:
-            message = _stall_or_floor(n_act, g, active, r, n_q, nd, sigma) if damped else "step below tolerance"
+            message = _stall_or_floor(ne, active, sigma, cg_tolerance) if damped else "step below tolerance"
             break
         if decrease <= cost_tolerance * max(cost[-2], 1e-300):
-            message = (_stall_or_floor(n_act, g, active, r, n_q, nd, sigma) if damped
+            message = (_stall_or_floor(ne, active, sigma, cg_tolerance) if damped
                        else "relative decrease of F below tolerance")
             break
     if bar is not None:
         bar.close()
+    if ne is not None:
+        timing["cg_iterations_last_step"] = ne.cg_iterations
 
     # Fisher blocks M_i = J_i^T J_i (3.9a), block-diagonal approximation (3.13); the Jacobian
     # of the last iterate is reused when the loop ended before accepting a new one
@@ -298,17 +309,15 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         jq = jac(q)
     n_unknowns = n_q + (2 if gray_affine else 0)
     sig = float(sigma) if sigma is not None else float(np.sqrt(cost[-1] / max(y.size - n_unknowns, 1)))
-    fisher = np.zeros((grains.n_grains, nd, nd))
+    fisher = jq.gram_blocks()
     cov = np.full((grains.n_grains, nd, nd), np.nan)
     status = []
     fp = grains.footprints(geometry, q)
     in_view = np.any((fp[..., 1] > fp[..., 0]) & (fp[..., 3] > fp[..., 2]), axis=1)
+    s_all = _scales(grains).reshape(-1, nd)
     for i in range(grains.n_grains):
-        block = jq[:, i * nd:(i + 1) * nd]
-        m = (block.T @ block).toarray()
-        fisher[i] = m
-        s = scale[i * nd:(i + 1) * nd]
-        ms = m * np.outer(s, s)
+        m = fisher[i]
+        ms = m * np.outer(s_all[i], s_all[i])
         ev = np.linalg.eigvalsh(ms) if np.all(np.isfinite(ms)) else np.array([0.0])
         if not in_view[i]:
             status.append("left its footprint")
@@ -318,4 +327,5 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
             cov[i] = sig ** 2 * np.linalg.inv(m)
             status.append("converged" if message in _CONVERGED else "not converged")
     return CorrelationResult(q=q, a=a, b=b, status=status, iterations=it, cost=cost, covariance=cov, sigma=sig,
-                             fisher=fisher, message=message, seconds=time.perf_counter() - t_start)
+                             fisher=fisher, message=message, seconds=time.perf_counter() - t_start,
+                             timing=timing, damping=damping)

@@ -16,6 +16,7 @@ from .._validation import float_array
 from ..tomo.geometry import Geometry
 from ..tomo.projector import check_method, check_subrays, check_detector_beyond, vector_geometry
 from ..tomo.volume import Volume, box_corners
+from .jacobian import BlockJacobian
 
 __all__ = ["GrainSet"]
 
@@ -92,6 +93,50 @@ class GrainSet:
         data = np.ascontiguousarray(np.concatenate(chunks))
         return cls(data, offsets, np.array(shapes).reshape(-1, d), np.array(firsts), np.array(centres),
                    h, ids, grid_shape=mu.shape, grid_origin=o)
+
+    @classmethod
+    def from_volumes(cls, volumes) -> GrainSet:
+        """Grains given one by one, each as a :class:`grainlab.tomo.Volume` holding that grain's
+        attenuation (zero outside it) on its own small grid -- e.g. grains voxelised in their
+        own boxes by a synthetic scanner, without ever forming the whole sample.
+
+        Every volume must share one voxel size and dtype, and its grid must be a shift of the
+        others' by whole voxels (one common reference grid); each grain is cropped to its
+        non-zero voxels.
+        """
+        volumes = list(volumes)
+        if not volumes:
+            raise ValueError("no grain volumes given")
+        h = volumes[0].voxel_size
+        d = volumes[0].ndim
+        dtype = volumes[0].data.dtype
+        o0 = volumes[0].origin
+        chunks, shapes, firsts, centres = [], [], [], []
+        for k, v in enumerate(volumes):
+            if not isinstance(v, Volume):
+                raise TypeError(f"grain {k} is a {type(v).__name__}, not a grainlab.tomo.Volume")
+            if v.ndim != d or v.data.dtype != dtype or not np.allclose(v.voxel_size, h, rtol=1e-12, atol=0):
+                raise ValueError(f"grain {k} differs from grain 0 in dimension, dtype or voxel size")
+            shift = (v.origin - o0) / h
+            if not np.allclose(shift, np.rint(shift), rtol=0, atol=1e-6):
+                raise ValueError(f"grain {k}'s grid is not a whole-voxel shift of grain 0's")
+            if np.any(v.data < 0):
+                raise ValueError(f"grain {k} has negative attenuation")
+            nz = np.nonzero(v.data)
+            if nz[0].size == 0:
+                raise ValueError(f"grain {k} has no positive attenuation (empty grain)")
+            lo = np.array([a.min() for a in nz])
+            hi = np.array([a.max() + 1 for a in nz])
+            sub = np.ascontiguousarray(v.data[tuple(slice(a, b) for a, b in zip(lo, hi))])
+            start_xyz = lo[::-1]
+            com_zyx = np.array(ndimage.center_of_mass(sub.astype(np.float64)))
+            centres.append(v.origin + (start_xyz + com_zyx[::-1]) * h)
+            firsts.append(v.origin + start_xyz * h)
+            shapes.append(sub.shape)
+            chunks.append(sub.ravel())
+        offsets = np.concatenate([[0], np.cumsum([c.size for c in chunks])])
+        return cls(np.concatenate(chunks), offsets, np.array(shapes).reshape(-1, d), np.array(firsts),
+                   np.array(centres), h, np.arange(1, len(volumes) + 1))
 
     # -- properties ----------------------------------------------------------------------
     @property
@@ -204,45 +249,41 @@ class GrainSet:
         vg, q = self._prepare(geometry, q)
         return _core.tomo.grain_footprints(self._shapes_xyz, self._first, self.centres, list(self.voxel_size), q, vg)
 
-    def jacobian(self, geometry: Geometry, q=None, subrays: int = 1) -> sparse.csc_matrix:
-        """Analytic Jacobian dP/dq of :meth:`project` (same ``subrays``), eq. (2.34).
+    def block_jacobian(self, geometry: Geometry, q=None, subrays: int = 1, secant_step=None) -> BlockJacobian:
+        """Analytic Jacobian dP/dq of :meth:`project` (same ``subrays``), eq. (2.34), as a
+        :class:`~grainlab.ddpc.jacobian.BlockJacobian`: grain i's columns stored on its
+        footprint rectangles only, with the products J v, J^T r and the Fisher blocks computed
+        in C++.  Column ``i * n_dofs + k`` is the derivative with respect to component k of
+        grain i's motion (u in length units, w in radians); rows are ``projection.ravel()``.
 
-        Returns a ``scipy.sparse`` CSC matrix of shape ``(n_pixels, n_grains * n_dofs)``: rows are
-        the flattened projection (``projection.ravel()``), column ``i * n_dofs + k`` is the
-        derivative with respect to component k of grain i's motion (u in length units, w in
-        radians).  Grain i's columns are stored on its footprint rectangle only.  Computed in
-        the same traversal as the projection: the attenuation jump at every crossed voxel face
-        times the derivative of that face's crossing parameter, chained through the ray
-        transform (2.11); see ``cpp/include/grainlab/tomo/grain_jacobian.hpp`` (also for the
+        Computed in the same traversal as the projection: the attenuation jump at every crossed
+        voxel face times the derivative of that face's crossing parameter, chained through the
+        ray transform (2.11); see ``cpp/include/grainlab/tomo/grain_jacobian.hpp`` (also for the
         one-sided derivative used on rays through voxel edges, Fig. 2.13).  With the integrated
         beam each sub-ray's derivative is weighted by its share of the pixel intensity.
+
+        ``secant_step`` (a length, scalar or one per grain) selects the thesis's pixel-level
+        central finite differences instead: translations stepped by it, rotations by it / d, so
+        every dof moves the grain's voxels by about that length.  A step of the order of a voxel
+        gives the chord model's derivative smoothed over the step, free of the 1 / d'_c spikes
+        of rays nearly parallel to voxel faces (views at 0 and 90 degrees).  A step of 0 gives
+        that grain the analytic derivative.
         """
         subrays = check_subrays(subrays)
         vg, q = self._prepare(geometry, q)
+        steps = None
+        if secant_step is not None:
+            steps = np.ascontiguousarray(np.broadcast_to(np.asarray(secant_step, dtype=np.float64), (self.n_grains,)))
+            if not np.all(np.isfinite(steps)) or np.any(steps < 0):
+                raise ValueError("secant_step must be finite and >= 0 (0: analytic for that grain)")
         fp, offsets, values = _core.tomo.grain_jacobian(self._data, self._offsets, self._shapes_xyz, self._first,
-                                                        self.centres, list(self.voxel_size), q, vg, subrays)
-        nd = self.n_dofs
-        shape = vg.projection_shape
-        rows_n, cols_n = (shape[1], shape[2]) if len(shape) == 3 else (1, shape[1])
-        # CSC built directly: the kernel stores grain g's block as [pixel][dof] with its
-        # footprint pixels in increasing flat order, so each column's rows are already sorted.
-        indices, data, counts = [], [], []
-        for g in range(self.n_grains):
-            pix = []
-            for a in range(vg.n_angles):
-                r0, r1, c0, c1 = fp[g, a]
-                if r1 > r0 and c1 > c0:
-                    rr = (a * rows_n + np.arange(r0, r1))[:, None] * cols_n
-                    pix.append((rr + np.arange(c0, c1)[None, :]).ravel())
-            pix = np.concatenate(pix) if pix else np.zeros(0, dtype=np.int64)
-            block = values[offsets[g]:offsets[g + 1]].reshape(pix.size, nd)
-            indices.append(np.tile(pix, nd))
-            data.append(block.T.ravel())
-            counts.append(np.full(nd, pix.size))
-        indptr = np.concatenate([[0], np.cumsum(np.concatenate(counts))])
-        n_pixels = int(np.prod(shape))
-        return sparse.csc_matrix((np.concatenate(data), np.concatenate(indices), indptr),
-                                 shape=(n_pixels, self.n_grains * nd))
+                                                        self.centres, list(self.voxel_size), q, vg, subrays, steps)
+        return BlockJacobian(fp, offsets, values, vg.projection_shape, self.n_dofs)
+
+    def jacobian(self, geometry: Geometry, q=None, subrays: int = 1) -> sparse.csc_matrix:
+        """:meth:`block_jacobian` as a ``scipy.sparse`` CSC matrix of shape
+        ``(n_pixels, n_grains * n_dofs)``."""
+        return self.block_jacobian(geometry, q, subrays).tocsc()
 
     def __repr__(self) -> str:
         return f"GrainSet(n_grains={self.n_grains}, ndim={self.ndim}, dtype={self.dtype}, voxel_size={self.voxel_size.tolist()})"

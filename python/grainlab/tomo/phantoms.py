@@ -47,6 +47,9 @@ __all__ = [
     "linear_ellipse_image",
     "ellipsoid_volume",
     "sphere_volume",
+    "StarGrain",
+    "random_star_grain",
+    "star_grain_volume",
     "relative_error",
 ]
 
@@ -425,6 +428,74 @@ def sphere_volume(shape, voxel_size, radius, center=None, mu=1.0, supersample=1,
 
 
 # -- error measure --------------------------------------------------------------------------------
+class StarGrain:
+    """An irregular, star-shaped grain: surface radius
+    r(n) = radius * (1 + sum_j a_j P_{l_j}(n . m_j)) about its centre, n a unit direction,
+    P_l the Legendre polynomials (degrees 2-4 give sand-like lumps), m_j unit axes; attenuation
+    mu * (1 + g . (x - centre) / radius), a linear internal gradient (texture that makes
+    rotations observable even for round grains, like the thesis's linear-attenuation ellipse).
+
+    The shape is star-shaped as long as sum |a_j| < 1.  All lengths in the volume's unit.
+    """
+
+    def __init__(self, center, radius, axes, degrees, amplitudes, gradient=(0.0, 0.0, 0.0), mu=1.0):
+        self.center = _vector("center", center, 3)
+        self.radius = _positive("radius", radius)
+        self.axes = np.asarray(axes, dtype=np.float64).reshape(-1, 3)
+        self.axes /= np.linalg.norm(self.axes, axis=1, keepdims=True)
+        self.degrees = np.asarray(degrees, dtype=np.int64).ravel()
+        self.amplitudes = np.asarray(amplitudes, dtype=np.float64).ravel()
+        if not (self.axes.shape[0] == self.degrees.size == self.amplitudes.size):
+            raise ValueError("axes, degrees and amplitudes must have one entry per lobe")
+        if np.abs(self.amplitudes).sum() >= 1.0:
+            raise ValueError("sum |amplitudes| must be < 1 for a star-shaped grain")
+        self.gradient = _vector("gradient", gradient, 3)
+        self.mu = _finite("mu", mu)
+
+    @property
+    def max_radius(self) -> float:
+        return self.radius * (1.0 + np.abs(self.amplitudes).sum())
+
+    def field(self, coords, center=None, rotation=None):
+        """Attenuation at broadcastable physical coordinates ``coords = [x, y, z]``, for the grain
+        moved to ``center`` and rotated by ``rotation`` (reference pose by default)."""
+        c = self.center if center is None else _vector("center", center, 3)
+        rot = np.eye(3) if rotation is None else _rotation(rotation, 3)
+        rel = [coords[j] - c[j] for j in range(3)]
+        # back to the reference frame: X = R^T (x - c)
+        ref = [rel[0] * rot[0, i] + rel[1] * rot[1, i] + rel[2] * rot[2, i] for i in range(3)]
+        dist = np.sqrt(ref[0] ** 2 + ref[1] ** 2 + ref[2] ** 2)
+        safe = np.where(dist > 0, dist, 1.0)
+        shape = 1.0
+        for m, deg, amp in zip(self.axes, self.degrees, self.amplitudes):
+            cosang = (ref[0] * m[0] + ref[1] * m[1] + ref[2] * m[2]) / safe
+            shape = shape + amp * np.polynomial.legendre.legval(cosang, np.eye(int(deg) + 1)[int(deg)])
+        inside = dist <= self.radius * shape
+        texture = 1.0 + (ref[0] * self.gradient[0] + ref[1] * self.gradient[1] + ref[2] * self.gradient[2]) / self.radius
+        return self.mu * inside * texture
+
+
+def random_star_grain(rng, center, radius, lobes: int = 6, amplitude: float = 0.12, gradient: float = 0.2,
+                      mu=(0.8, 1.2)) -> StarGrain:
+    """A random :class:`StarGrain`: ``lobes`` Legendre lobes of degree 2-4 about random axes with
+    amplitudes uniform in +-amplitude, a gradient of random direction and size ``gradient``,
+    mu uniform in the ``mu`` range."""
+    axes = rng.normal(size=(lobes, 3))
+    g = rng.normal(size=3)
+    return StarGrain(center, radius, axes, rng.integers(2, 5, lobes), rng.uniform(-amplitude, amplitude, lobes),
+                     gradient * g / np.linalg.norm(g), rng.uniform(*mu))
+
+
+def star_grain_volume(shape, voxel_size, grain: StarGrain, center=None, rotation=None, supersample=1, origin=None,
+                      dtype=np.float64) -> np.ndarray:
+    """Discretised :class:`StarGrain` (moved to ``center``, rotated by ``rotation``) on a
+    ``[z, y, x]`` volume; other parameters as in :func:`ellipsoid_volume`."""
+    if not isinstance(grain, StarGrain):
+        raise TypeError(f"grain must be a StarGrain, got {type(grain).__name__}")
+    return _discretise(shape, voxel_size, origin, supersample, dtype, 3,
+                       lambda x: grain.field(x, center, rotation))
+
+
 def relative_error(p_exact, p_model) -> float:
     """Relative discretisation error of eq. (3.22).
 

@@ -106,14 +106,54 @@ RayJacobian<D> ray_jacobian(const GrainMotion<D>& m, const Vec<D>& w, const Ray<
   return r;
 }
 
+// Central finite differences at the pixel level (the thesis's choice, sec. 2.5): for every
+// footprint pixel, the grain's radiological path with q_g +- h_k e_k, h_k = step_g for
+// translations and step_g / d_g for rotations (d_g = longest box side), so every dof moves
+// the grain's voxels by about step_g.  Unlike the analytic derivative, whose face-crossing
+// terms grow like 1 / d'_c on rays nearly parallel to voxel faces (e.g. theta = 0 or 90 deg),
+// a secant over a step of the order of a voxel is the derivative of the chord model smoothed
+// over that step: the LM model stays valid over the step, which is what the solver needs far
+// from the solution.  The footprint is that of q; pixels that only q +- h reaches are left out.
+template <int D, class T>
+void secant_pixel(const GrainSetView<D, T>& gs, index_t g, const DetectorRow<D>& row, index_t j, int subrays,
+                  int n_sub, const double* ps, const VoxelGrid<D>& grid, const GrainMotion<D>& m0,
+                  const std::array<GrainMotion<D>, 2 * kGrainDofs<D>>& moved, const double* h,
+                  Eigen::Matrix<double, kGrainDofs<D>, 1>& dp) {
+  constexpr int nd = kGrainDofs<D>;
+  auto path = [&](const GrainMotion<D>& m, const Ray<D>& lab) {
+    ForwardPolicy<T> policy{gs.voxels(g)};
+    walk_jacobs<D>(m.to_reference(lab), grid, policy);
+    return policy.sum;
+  };
+  if (n_sub == 1) {
+    const Ray<D> lab = subray<D>(row, j, 0, subrays);
+    for (int k = 0; k < nd; ++k) dp(k) = (path(moved[2 * k], lab) - path(moved[2 * k + 1], lab)) / (2.0 * h[k]);
+    return;
+  }
+  // integrated beam: the pixel value -log(mean_s exp(-P_s)) with this grain's share of each
+  // P_s replaced by its perturbed path; the other grains' share is P_s - p0_s
+  std::array<double, 2 * nd> acc{};
+  const double p_min = *std::min_element(ps, ps + n_sub);
+  for (int s = 0; s < n_sub; ++s) {
+    const Ray<D> lab = subray<D>(row, j, s, subrays);
+    const double others = ps[s] - path(m0, lab);
+    for (int k = 0; k < 2 * nd; ++k) acc[static_cast<std::size_t>(k)] += std::exp(-(others + path(moved[k], lab) - p_min));
+  }
+  for (int k = 0; k < nd; ++k)
+    dp(k) = (std::log(acc[static_cast<std::size_t>(2 * k + 1)]) - std::log(acc[static_cast<std::size_t>(2 * k)])) / (2.0 * h[k]);
+}
+
 // Jacobian blocks: for grain g, angle a, every pixel of its footprint rectangle in row-major
 // order, kGrainDofs values dP/dq_g.  offsets[g] is the first value of grain g.
 // Integrated beam (subrays > 1): P = -log(mean_s exp(-P_s)), so dP/dq = sum_s w_s dP_s/dq with
 // w_s = exp(-P_s) / sum_s' exp(-P_s'), the P_s being summed over all grains (one projection
 // pass provides them); lumped beam: w = 1.
+// secant_steps: nullptr for the analytic derivative, else one finite-difference step per grain
+// (secant_pixel), 0 meaning the analytic derivative for that grain.
 template <int D, class T>
 void grain_jacobian(const GrainSetView<D, T>& gs, const double* q, const DetectorGeometry<D>& geo, int subrays,
-                    std::vector<Footprint>& fp, std::vector<index_t>& offsets, std::vector<double>& values) {
+                    const double* secant_steps, std::vector<Footprint>& fp, std::vector<index_t>& offsets,
+                    std::vector<double>& values) {
   constexpr int nd = kGrainDofs<D>;
   const int n_sub = subrays_per_pixel<D>(subrays);
   std::vector<double> paths;
@@ -148,6 +188,21 @@ void grain_jacobian(const GrainSetView<D, T>& gs, const double* q, const Detecto
       w << q[g * nd + 2], 0.0;
     }
     double* out = values.data() + offsets[g];
+    std::array<GrainMotion<D>, 2 * nd> moved;
+    std::array<double, nd> h{};
+    const bool secant = secant_steps && secant_steps[g] > 0.0;
+    if (secant) {
+      const double size = (grid.upper_corner - grid.lower).maxCoeff();  // d, as GrainSet.size
+      for (int k = 0; k < nd; ++k) {
+        h[static_cast<std::size_t>(k)] = k < D ? secant_steps[g] : secant_steps[g] / size;
+        std::array<double, nd> qp, qm;
+        for (int c = 0; c < nd; ++c) qp[static_cast<std::size_t>(c)] = qm[static_cast<std::size_t>(c)] = q[g * nd + c];
+        qp[static_cast<std::size_t>(k)] += h[static_cast<std::size_t>(k)];
+        qm[static_cast<std::size_t>(k)] -= h[static_cast<std::size_t>(k)];
+        moved[static_cast<std::size_t>(2 * k)] = GrainMotion<D>::from_q(qp.data(), m.x0);
+        moved[static_cast<std::size_t>(2 * k + 1)] = GrainMotion<D>::from_q(qm.data(), m.x0);
+      }
+    }
     for (index_t a = 0; a < geo.n_angles; ++a) {
       const Footprint& f = fp[static_cast<std::size_t>(g * geo.n_angles + a)];
       for (index_t i = f.row0; i < f.row1; ++i) {
@@ -161,6 +216,11 @@ void grain_jacobian(const GrainSetView<D, T>& gs, const double* q, const Detecto
             for (int s = 0; s < n_sub; ++s) norm += std::exp(-(ps[s] - p_min));
           }
           Eigen::Matrix<double, nd, 1> dp = Eigen::Matrix<double, nd, 1>::Zero();
+          if (secant) {
+            secant_pixel<D, T>(gs, g, row, j, subrays, n_sub, ps, grid, m, moved, h.data(), dp);
+            for (int k = 0; k < nd; ++k) out[k] = dp(k);
+            continue;
+          }
           for (int s = 0; s < n_sub; ++s) {
             const Ray<D> lab = subray<D>(row, j, s, subrays);
             const Ray<D> ref = m.to_reference(lab);
