@@ -108,6 +108,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="timed runs of each kernel")
     ap.add_argument("--scipy", action="store_true", help="also run scipy.optimize.least_squares")
     ap.add_argument("--max-iterations", type=int, default=100)
+    ap.add_argument("--jacobian", default="secant", help="correlate's jacobian option")
     args = ap.parse_args()
     all_threads = grainlab.get_num_threads()
     threads = [all_threads if t == "all" else int(t) for t in args.threads.split(",")]
@@ -133,7 +134,7 @@ def main() -> None:
     emit({"name": "ddpc.kernels", "params": {**params, "threads": all_threads}, "project_seconds": t_proj,
           "jacobian_seconds": t_jac, "jv_seconds": t_jv, "jtr_seconds": t_jtr,
           "jacobian_MiB": jac.nbytes / 2**20, "jacobian_values": int(jac.values.size)})
-    del jac
+    jac = None  # free it before the solves
 
     t_ours = None
     for solver in args.solvers.split(","):
@@ -141,16 +142,18 @@ def main() -> None:
             grainlab.set_num_threads(nt)
             t = time.perf_counter()
             res, extra = peak_rss_during(lambda: correlate(gs, geo, p, q0=q0, gray_affine=False, linear_solver=solver,
-                                                           max_iterations=args.max_iterations))
+                                                           jacobian=args.jacobian, max_iterations=args.max_iterations))
             wall = time.perf_counter() - t
             if t_ours is None or (solver == "cg" and nt == all_threads):
                 t_ours = wall
             it = max(res.iterations, 1)
-            emit({"name": "ddpc.grainlab", "params": {**params, "threads": nt, "linear_solver": solver},
+            emit({"name": "ddpc.grainlab", "params": {**params, "threads": nt, "linear_solver": solver, "jacobian": args.jacobian},
                   "seconds": wall, "iterations": res.iterations, "message": res.message,
                   "final_cost": res.cost[-1], "max_error_translation": float(np.abs(res.q - q_true)[:, :3].max()),
                   "max_error_rotation_deg": float(np.rad2deg(np.abs(res.q - q_true)[:, 3:]).max()),
                   "converged_grains": int(sum(s == "converged" for s in res.status)),
+                  "grains_within_1e-6": int(np.sum(np.abs(res.q - q_true).max(axis=1) <= 1e-6)),
+                  "grains_within_1e-3": int(np.sum(np.abs(res.q - q_true).max(axis=1) <= 1e-3)),
                   "per_iteration_seconds": {k: v / it for k, v in res.timing.items() if k != "cg_iterations_last_step"},
                   "cg_iterations_last_step": res.timing.get("cg_iterations_last_step"),
                   "solve_extra_MiB": extra / 2**20})

@@ -62,12 +62,11 @@ def test_finite_difference_jacobian_option_agrees(rng):
     geo = Parallel2D(1.0, 70, [22.5, 112.5])
     q_true = np.array([[0.3, -0.2, 0.02], [-0.1, 0.25, -0.03]])
     p = gs.project(geo, q_true)
-    an = correlate(gs, geo, p, gray_affine=False)
-    fd = correlate(gs, geo, p, gray_affine=False, jacobian="finite-difference", fd_step=1e-5)
-    assert an.converged
-    # the FD Jacobian only changes the path; both must reach the exact zero of F
-    np.testing.assert_allclose(an.q, q_true, atol=1e-9)
-    np.testing.assert_allclose(fd.q, q_true, atol=1e-6)
+    # the Jacobian only changes the path; every option must reach the exact zero of F
+    for jac in ("secant", "analytic", "finite-difference"):
+        res = correlate(gs, geo, p, gray_affine=False, jacobian=jac, fd_step=1e-5)
+        assert res.converged, (jac, res.message)
+        np.testing.assert_allclose(res.q, q_true, atol=1e-8)
 
 
 def test_single_projection_is_not_observable(rng):
@@ -95,6 +94,10 @@ def test_bad_input(rng):
         correlate(gs, geo, p, q0=np.zeros((2, 6)))
     with pytest.raises(ValueError, match="jacobian"):
         correlate(gs, geo, p, jacobian="numeric")
+    with pytest.raises(ValueError, match="linear_solver"):
+        correlate(gs, geo, p, linear_solver="lu")
+    with pytest.raises(ValueError, match="fd_step"):
+        correlate(gs, geo, p, jacobian="finite-difference", fd_step=0.0)
 
 
 def test_result_round_trips_through_hdf5(tmp_path):
@@ -112,3 +115,84 @@ def test_result_round_trips_through_hdf5(tmp_path):
     np.testing.assert_array_equal(back.covariance, res.covariance)
     assert back.status == res.status and back.message == res.message and back.cost == res.cost
     assert (back.a, back.b, back.iterations) == (res.a, res.b, res.iterations)
+
+
+def star_pack(rng, per_side=2, dtype=np.float64):
+    """Irregular star-shaped grains (radius 7-8 vox, +-22 % lobes, 30 % internal gradient) on a
+    jittered lattice, each voxelised in its own box."""
+    from grainlab.tomo import Volume
+    from grainlab.tomo.phantoms import random_star_grain, star_grain_volume
+
+    half, spacing = 12, 22
+    size = per_side * spacing
+    vols = []
+    for idx in np.ndindex(per_side, per_side, per_side):
+        centre = (np.array(idx) + 0.5) * spacing - size / 2 + rng.uniform(-1, 1, 3)
+        corner = np.floor(centre) - half + 0.5
+        grain = random_star_grain(rng, centre - (corner + half - 0.5), rng.uniform(7, 8), lobes=4, amplitude=0.22,
+                                  gradient=0.3)
+        g = star_grain_volume((2 * half,) * 3, 1.0, grain, supersample=2, origin=(-half + 0.5,) * 3, dtype=dtype)
+        vols.append(Volume(g, 1.0, corner))
+    return GrainSet.from_volumes(vols), size
+
+
+def test_3d_star_grains_near_parallel_cone_from_rest():
+    """The sec. 2.8 situation: a mild cone (source at 4 sample sizes, magnification 2), views at
+    0, 45, 90 and 135 degrees, where rays at 0 and 90 degrees run nearly parallel to voxel faces.
+    From q = 0, motions up to 1 vox / 6 deg must be found to round-off with the default secant
+    Jacobian."""
+    rng = np.random.default_rng(3)
+    gs, size = star_pack(rng)
+    geo = ConeBeam3D(4.0 * size, 8.0 * size, 2.0, (int(1.2 * size) + 6,) * 2, [0.0, 45.0, 90.0, 135.0])
+    q_true = small_motion(rng, gs.n_grains, 3)
+    p = gs.project(geo, q_true)
+    res = correlate(gs, geo, p, gray_affine=False)
+    assert res.converged, res.message
+    np.testing.assert_allclose(res.q, q_true, rtol=0, atol=1e-8)
+
+
+def test_cg_and_direct_linear_solvers_agree(rng):
+    """Matrix-free PCG (tolerance 1e-10) and SuperLU on the assembled N take the same steps to
+    ~1e-10 relative, so the LM paths coincide and both end at the exact motion."""
+    att, lab = blob_sample(rng, n=4, radius=3.5)
+    gs = GrainSet.from_labels(att, lab, voxel_size=1.0)
+    geo = ConeBeam3D(45.0, 90.0, 1.0, (70, 70), [0.0, 45.0, 90.0, 135.0])
+    q_true = small_motion(rng, gs.n_grains, 3) * 0.5
+    p = 1.1 * gs.project(geo, q_true) + 0.05
+    out = {s: correlate(gs, geo, p, linear_solver=s) for s in ("cg", "direct")}
+    for res in out.values():
+        assert res.converged, res.message
+        np.testing.assert_allclose(res.q, q_true, rtol=0, atol=1e-8)
+    assert out["cg"].iterations == out["direct"].iterations
+
+
+def test_normal_equations_solve_matches_dense(rng):
+    """One damped step (N + lambda diag N) delta = -g with the gray-level columns, against a
+    dense NumPy solve; inactive unknowns stay 0."""
+    from grainlab.ddpc.normal_equations import NormalEquations
+
+    att, lab = blob_sample(rng, n=3, radius=3.5)
+    gs = GrainSet.from_labels(att, lab, voxel_size=1.0)
+    geo = ConeBeam3D(45.0, 90.0, 1.0, (60, 60), [0.0, 60.0, 120.0])
+    jac = gs.block_jacobian(geo)
+    y = gs.project(geo, small_motion(rng, gs.n_grains, 3)).ravel()
+    r = gs.project(geo).ravel() - y
+    gray = np.stack([-y, -np.ones_like(y)], axis=1)
+    scale = np.tile([1, 1, 1, 5, 5, 5.0], gs.n_grains)
+    a = np.hstack([jac.tocsc().toarray() * scale, gray])
+    n_mat, g = a.T @ a, a.T @ r
+    active = np.ones(g.size, bool)
+    active[4] = False
+    lam = 1e-2
+    sel = np.flatnonzero(active)
+    lhs = n_mat[np.ix_(sel, sel)] + lam * np.diag(np.diag(n_mat)[sel])
+    expected = np.zeros_like(g)
+    expected[sel] = np.linalg.solve(lhs, -g[sel])
+    for method in ("cg", "direct"):
+        ne = NormalEquations(jac, scale, gray, r, method)
+        np.testing.assert_allclose(ne.g, g, rtol=1e-12, atol=1e-12 * np.abs(g).max())
+        delta = ne.solve(lam, active, tolerance=1e-13)
+        assert delta[4] == 0.0
+        np.testing.assert_allclose(delta, expected, rtol=0, atol=1e-8 * np.abs(expected).max())
+        ad = a @ delta
+        assert ne.model_decrease(delta) == pytest.approx(-2 * g @ delta - ad @ ad, rel=1e-10)

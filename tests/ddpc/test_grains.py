@@ -209,3 +209,36 @@ def test_bad_grain_input(rng):
                             detector_shape=(8, 8), source=[c])
     with pytest.raises(ValueError, match="source lies inside the bounding box of grain 0"):
         gs.project(inside)
+
+
+def test_from_volumes_equals_from_labels(rng):
+    """Grains given one by one on their own boxes (shifted by whole voxels) are the same grains
+    as those cut from the assembled volume: same boxes, centres and projections."""
+    from grainlab.tomo import Volume
+
+    att, lab = blob_sample(rng, n=3, radius=3.5)
+    h, origin = (0.5, 0.6, 0.7), (1.0, 2.0, 3.0)
+    ref = GrainSet.from_labels(att, lab, voxel_size=h, origin=origin)
+    vols = []
+    for k in ref.labels:
+        # each grain on a box 2 voxels wider than its label's, placed by whole-voxel shifts
+        zs, ys, xs = np.nonzero(lab == k)
+        lo = np.array([zs.min(), ys.min(), xs.min()]) - 2
+        hi = np.array([zs.max(), ys.max(), xs.max()]) + 3
+        box = np.zeros(hi - lo)
+        inside = lab == k
+        box[zs - lo[0], ys - lo[1], xs - lo[2]] = att[inside]
+        vols.append(Volume(box, h, np.array(origin) + lo[::-1] * np.array(h)))
+    gs = GrainSet.from_volumes(vols)
+    np.testing.assert_allclose(gs.lower, ref.lower, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(gs.upper, ref.upper, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(gs.centres, ref.centres, rtol=1e-13)
+    geo = cone()
+    q = rng.uniform(-0.5, 0.5, size=(gs.n_grains, 6))
+    np.testing.assert_allclose(gs.project(geo, q), ref.project(geo, q), rtol=1e-13, atol=1e-13)
+    with pytest.raises(ValueError, match="empty grain"):
+        GrainSet.from_volumes([Volume(np.zeros((3, 3, 3)), h)])
+    with pytest.raises(ValueError, match="whole-voxel shift"):
+        GrainSet.from_volumes([vols[0], Volume(vols[1].data, h, vols[1].origin + 0.1)])
+    with pytest.raises(TypeError, match="Volume"):
+        GrainSet.from_volumes([att])

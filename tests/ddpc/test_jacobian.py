@@ -4,6 +4,7 @@ import pytest
 
 import grainlab
 from grainlab.ddpc import GrainSet
+from grainlab.ddpc.jacobian import footprint_pixels
 from grainlab.tomo import ConeBeam3D, Fan2D, Parallel2D, Parallel3D
 from tests.ddpc.test_grains import blob_sample
 
@@ -97,3 +98,126 @@ def test_integrated_beam_jacobian_matches_finite_differences(rng, ndim):
         assert np.linalg.norm(jac @ dq.ravel() - fd) <= 1e-6 * np.linalg.norm(fd)
         # and it is not the lumped-beam derivative
         assert np.linalg.norm(lumped @ dq.ravel() - fd) > 1e-3 * np.linalg.norm(fd)
+
+
+# -- the stored block Jacobian and its products ----------------------------------------------------
+def test_block_products_match_scipy_sparse(rng):
+    """J v, J^T r and the Fisher blocks J_i^T J_i from the C++ block layout against the same
+    Jacobian as a scipy.sparse matrix (one summation order apart: round-off ~ 1e-15)."""
+    att, lab = blob_sample(rng, n=5, radius=3.5)
+    gs = GrainSet.from_labels(att, lab, voxel_size=1.0)
+    geo = ConeBeam3D(120.0, 200.0, 1.2, (40, 44), [0.0, 45.0, 90.0, 135.0])
+    q = rng.uniform(-0.5, 0.5, size=(gs.n_grains, 6))
+    blocks = gs.block_jacobian(geo, q)
+    csc = blocks.tocsc()
+    assert csc.shape == blocks.shape == (int(np.prod(geo.projection_shape)), gs.n_grains * 6)
+    v = rng.normal(size=csc.shape[1])
+    r = rng.normal(size=csc.shape[0])
+    np.testing.assert_allclose(blocks.matvec(v), csc @ v, rtol=1e-12, atol=1e-12 * np.abs(csc @ v).max())
+    np.testing.assert_allclose(blocks.rmatvec(r), csc.T @ r, rtol=1e-12, atol=1e-12 * np.abs(csc.T @ r).max())
+    gram = blocks.gram_blocks()
+    for g in range(gs.n_grains):
+        b = csc[:, 6 * g:6 * g + 6]
+        np.testing.assert_allclose(gram[g], (b.T @ b).toarray(), rtol=1e-12, atol=1e-12 * np.abs(gram[g]).max())
+
+
+@pytest.mark.skipif(not grainlab.has_openmp(), reason="built without OpenMP")
+def test_block_products_thread_count_independent(rng, threads):
+    att, lab = blob_sample(rng, n=5, radius=3.0)
+    gs = GrainSet.from_labels(att, lab, voxel_size=1.0)
+    geo = ConeBeam3D(120.0, 200.0, 1.2, (40, 44), [0.0, 45.0, 90.0])
+    blocks = gs.block_jacobian(geo, rng.uniform(-0.5, 0.5, size=(gs.n_grains, 6)))
+    v = rng.normal(size=blocks.shape[1])
+    r = rng.normal(size=blocks.shape[0])
+    out = []
+    for n in (1, 2, 3):
+        grainlab.set_num_threads(n)
+        out.append((blocks.matvec(v), blocks.rmatvec(r), blocks.gram_blocks()))
+    for other in out[1:]:
+        for x, y in zip(out[0], other):
+            assert np.array_equal(x, y)
+
+
+# -- the pixel-level secant (the thesis's finite differences), in C++ ----------------------------
+def reference_secant(grains, geometry, q, step, subrays=1):
+    """Independent NumPy reference: central differences of GrainSet.project, one grain and
+    one dof at a time (rotations stepped by step / d), on the footprints at q."""
+    fp = grains.footprints(geometry, q)
+    shape = geometry.projection_shape
+    rows_n, cols_n = (shape[1], shape[2]) if len(shape) == 3 else (1, shape[1])
+    nd = grains.n_dofs
+    cols = []
+    for i in range(grains.n_grains):
+        pix = footprint_pixels(fp[i], rows_n, cols_n)
+        for k in range(nd):
+            h = step if k < grains.ndim else step / grains.size[i]
+            qp, qm = q.copy(), q.copy()
+            qp[i, k] += h
+            qm[i, k] -= h
+            dp = ((grains.project(geometry, qp, subrays=subrays) - grains.project(geometry, qm, subrays=subrays))
+                  .ravel() / (2 * h))
+            col = np.zeros(dp.size)
+            col[pix] = dp[pix]
+            cols.append(col)
+    return np.stack(cols, axis=1)
+
+
+@pytest.mark.parametrize("subrays", [1, 2])
+@pytest.mark.parametrize("step", [1.0, 1e-3])
+def test_secant_jacobian_matches_numpy_differences(rng, subrays, step):
+    """The kernel's differences use the same rays as the projector: equal up to the round-off
+    of P in the differences, ~1e-16 P / step (x10 margin for the sub-rays' exp/log); with
+    sub-rays the other grains' share is subtracted per sub-ray."""
+    att, lab = blob_sample(rng, n=3, radius=4.0)
+    gs = GrainSet.from_labels(0.3 * att, lab, voxel_size=1.0)
+    geo = ConeBeam3D(120.0, 200.0, 1.3, (34, 36), [0.0, 60.0, 120.0])
+    q = rng.uniform(-1, 1, size=(gs.n_grains, 6))
+    q[:, 3:] *= 0.2
+    ours = gs.block_jacobian(geo, q, subrays=subrays, secant_step=step).tocsc().toarray()
+    ref = reference_secant(gs, geo, q, step, subrays)
+    p_max = float(gs.project(geo, q, subrays=subrays).max())
+    np.testing.assert_allclose(ours, ref, rtol=0, atol=1e-14 * p_max / step)
+
+
+def test_secant_tends_to_the_analytic_derivative_and_zero_step_is_analytic(rng):
+    """Away from kinks the central difference has O(h^2) truncation: with h = 1e-6 it is the
+    analytic derivative to ~1e-7 (directional, whole projection, as above); a step of 0 for a
+    grain gives exactly its analytic columns."""
+    att, lab = blob_sample(rng, n=3, radius=4.0)
+    gs = GrainSet.from_labels(att, lab, voxel_size=1.0)
+    geo = ConeBeam3D(120.0, 200.0, 1.2, (40, 44), [10.0, 55.0, 100.0])
+    q = rng.uniform(-1, 1, size=(gs.n_grains, 6))
+    q[:, 3:] *= 0.3
+    analytic = gs.jacobian(geo, q)
+    secant = gs.jacobian(geo, q, secant_step=1e-6)
+    for _ in range(3):
+        dq = rng.normal(size=q.size)
+        assert np.linalg.norm((secant - analytic) @ dq) <= 1e-6 * np.linalg.norm(analytic @ dq)
+    mixed = gs.jacobian(geo, q, secant_step=np.array([0.0, 1.0, 0.0])).toarray()
+    a = analytic.toarray()
+    assert np.array_equal(mixed[:, :6], a[:, :6]) and np.array_equal(mixed[:, 12:], a[:, 12:])
+    assert not np.allclose(mixed[:, 6:12], a[:, 6:12])
+    with pytest.raises(ValueError, match="secant_step"):
+        gs.jacobian(geo, q, secant_step=-1.0)
+
+
+def test_secant_is_the_smoothed_derivative_where_the_analytic_one_spikes():
+    """A ray parallel to voxel faces (theta = 0, parallel beam) sees a column sum that is a
+    step function of the lateral position: the analytic derivative vanishes (or spikes on a
+    face), the one-voxel secant is the difference of neighbouring columns (the derivative of
+    the linearly interpolated profile)."""
+    mu = np.zeros((1, 12))
+    mu[0, 3:9] = np.arange(1.0, 7.0)
+    lab = (mu > 0).astype(np.int32)
+    gs = GrainSet.from_labels(mu, lab, voxel_size=1.0)
+    geo = Parallel2D(1.0, 16, [0.0])
+    q = np.array([[0.0, 0.0, 0.0]])
+    analytic = gs.jacobian(geo, q).toarray()[:, 0]
+    secant = gs.jacobian(geo, q, secant_step=1.0).toarray()[:, 0]
+    assert np.all(analytic == 0.0)
+    p = gs.project(geo, q)[0]
+    # central difference over one pixel each side: (P(j - 1) - P(j + 1)) / 2  (moving the grain
+    # by +1 shifts its profile to the right)
+    expected = np.zeros_like(p)
+    expected[1:-1] = (p[:-2] - p[2:]) / 2
+    np.testing.assert_allclose(secant, expected, rtol=0, atol=1e-12)

@@ -648,3 +648,28 @@ def test_invalid_arguments():
         ellipse_image((4, 4), 1.0, 2.0, 1.0, supersample=0)
     with pytest.raises(ValueError):
         ellipsoid_volume((4, 4, 4), (1.0, -1.0, 1.0), (1, 1, 1))
+
+
+def test_star_grain_without_lobes_is_the_sphere_and_checks_its_shape(rng):
+    """Zero lobe amplitudes and no gradient: the sphere of the same radius, voxel for voxel;
+    a gradient g integrates to zero over the sphere (mean attenuation mu); lobes summing to
+    >= 1 would not be star-shaped and are refused."""
+    from grainlab.tomo.phantoms import StarGrain, random_star_grain, sphere_volume, star_grain_volume
+
+    plain = StarGrain((0.3, -0.2, 0.1), 6.0, rng.normal(size=(3, 3)), [2, 3, 4], [0.0, 0.0, 0.0])
+    vol = star_grain_volume((16, 16, 16), 1.0, plain, supersample=2)
+    ref = sphere_volume((16, 16, 16), 1.0, 6.0, center=(0.3, -0.2, 0.1), supersample=2)
+    np.testing.assert_array_equal(vol, ref)
+    tilted = StarGrain((0.0, 0.0, 0.0), 6.0, [[0, 0, 1]], [2], [0.0], gradient=(0.3, 0.0, 0.0))
+    v = star_grain_volume((16, 16, 16), 1.0, tilted, supersample=1, origin=(-7.5,) * 3)
+    assert v[v > 0].mean() == pytest.approx(1.0, abs=1e-12)   # symmetric voxel set, odd gradient
+    with pytest.raises(ValueError, match="star-shaped"):
+        StarGrain((0, 0, 0), 5.0, [[1, 0, 0], [0, 1, 0]], [2, 3], [0.6, -0.5])
+    g = random_star_grain(rng, (0, 0, 0), 5.0, lobes=4, amplitude=0.2)
+    assert g.max_radius <= 5.0 * 1.8
+    # moving the grain analytically = evaluating the moved field
+    rot = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    moved = star_grain_volume((16, 16, 16), 1.0, g, center=(0.0, 0.0, 0.0), rotation=rot, origin=(-7.5,) * 3)
+    base = star_grain_volume((16, 16, 16), 1.0, g, origin=(-7.5,) * 3)
+    # a 90 deg turn about z maps the [z, y, x] grid onto itself: (x, y) -> (-y, x)
+    np.testing.assert_allclose(moved, np.rot90(base, k=1, axes=(2, 1)), rtol=0, atol=1e-12)

@@ -107,14 +107,15 @@ class GrainSet:
         volumes = list(volumes)
         if not volumes:
             raise ValueError("no grain volumes given")
+        for k, v in enumerate(volumes):
+            if not isinstance(v, Volume):
+                raise TypeError(f"grain {k} is a {type(v).__name__}, not a grainlab.tomo.Volume")
         h = volumes[0].voxel_size
         d = volumes[0].ndim
         dtype = volumes[0].data.dtype
         o0 = volumes[0].origin
         chunks, shapes, firsts, centres = [], [], [], []
         for k, v in enumerate(volumes):
-            if not isinstance(v, Volume):
-                raise TypeError(f"grain {k} is a {type(v).__name__}, not a grainlab.tomo.Volume")
             if v.ndim != d or v.data.dtype != dtype or not np.allclose(v.voxel_size, h, rtol=1e-12, atol=0):
                 raise ValueError(f"grain {k} differs from grain 0 in dimension, dtype or voxel size")
             shift = (v.origin - o0) / h
@@ -280,10 +281,10 @@ class GrainSet:
                                                         self.centres, list(self.voxel_size), q, vg, subrays, steps)
         return BlockJacobian(fp, offsets, values, vg.projection_shape, self.n_dofs)
 
-    def jacobian(self, geometry: Geometry, q=None, subrays: int = 1) -> sparse.csc_matrix:
+    def jacobian(self, geometry: Geometry, q=None, subrays: int = 1, secant_step=None) -> sparse.csc_matrix:
         """:meth:`block_jacobian` as a ``scipy.sparse`` CSC matrix of shape
         ``(n_pixels, n_grains * n_dofs)``."""
-        return self.block_jacobian(geometry, q, subrays).tocsc()
+        return self.block_jacobian(geometry, q, subrays, secant_step).tocsc()
 
     def __repr__(self) -> str:
         return f"GrainSet(n_grains={self.n_grains}, ndim={self.ndim}, dtype={self.dtype}, voxel_size={self.voxel_size.tolist()})"
