@@ -1,6 +1,7 @@
 import json
 
 import numpy as np
+import pytest
 
 import grainlab
 from grainlab.cli import main
@@ -17,7 +18,7 @@ def test_info(capsys):
 
 def test_demo_writes_and_never_overwrites(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["demo", "--output", str(out), "--size", "32", "--grains", "4", "--angles", "3"]) == 0
+    assert main(["tomo", "demo", "--output", str(out), "--size", "32", "--grains", "4", "--angles", "3"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["grains"] == 4
     data = load_projections(out / "projections.h5")
@@ -27,15 +28,17 @@ def test_demo_writes_and_never_overwrites(tmp_path, capsys):
     png = (out / "projections.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     before = (out / "projections.h5").read_bytes()
-    assert main(["demo", "--output", str(out), "--size", "32", "--grains", "2"]) == 2
+    assert main(["tomo", "demo", "--output", str(out), "--size", "32", "--grains", "2"]) == 2
     assert (out / "projections.h5").read_bytes() == before
 
 
-def test_ddpc_demo_recovers_motions_and_never_overwrites(tmp_path, capsys):
+@pytest.mark.parametrize("command", [["demo"], ["ddpc", "demo"]])
+def test_ddpc_demo_recovers_motions_and_never_overwrites(tmp_path, capsys, command):
+    """`grainlab demo` (the README's main job) is the D-DPC demo."""
     from grainlab.ddpc import CorrelationResult
 
     out = tmp_path / "ddpc"
-    assert main(["ddpc", "demo", "--output", str(out), "--size", "32", "--grains", "3"]) == 0
+    assert main([*command, "--output", str(out), "--size", "32", "--grains", "3"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["converged"]
     # data come from the projection model, so a converged solve is exact to round-off
@@ -43,5 +46,5 @@ def test_ddpc_demo_recovers_motions_and_never_overwrites(tmp_path, capsys):
     res = CorrelationResult.load(out / "ddpc_result.h5")
     assert res.q.shape == (3, 6)
     before = (out / "ddpc_result.h5").read_bytes()
-    assert main(["ddpc", "demo", "--output", str(out), "--size", "32", "--grains", "3"]) == 2
+    assert main([*command, "--output", str(out), "--size", "32", "--grains", "3"]) == 2
     assert (out / "ddpc_result.h5").read_bytes() == before

@@ -1,4 +1,5 @@
-"""Command line: ``grainlab info`` and ``grainlab demo``."""
+"""Command line: ``grainlab info``, ``grainlab demo`` (= ``grainlab ddpc demo``, the main job)
+and ``grainlab tomo demo`` (projections of the built-in sample)."""
 from __future__ import annotations
 
 import argparse
@@ -47,7 +48,7 @@ def _demo(args) -> int:
     out = args.output
     h5_path = os.path.join(out, "projections.h5")
     png_path = os.path.join(out, "projections.png")
-    if _refuse_to_overwrite("grainlab demo", (h5_path, png_path), args.overwrite):
+    if _refuse_to_overwrite("grainlab tomo demo", (h5_path, png_path), args.overwrite):
         return 2
     t0 = time.perf_counter()
     volume, labels = syringe_sample(n_grains=args.grains, size=args.size, seed=args.seed)
@@ -64,8 +65,8 @@ def _demo(args) -> int:
     t2 = time.perf_counter()
     os.makedirs(out, exist_ok=True)
     save_projections(h5_path, projections, geometry, volume=volume, labels=labels, overwrite=args.overwrite,
-                     description="grainlab demo: syringe sample, cone beam of thesis sec. 2.8")
-    plot_projections(projections, angles, path=png_path, title="grainlab demo: cone-beam projections")
+                     description="grainlab tomo demo: syringe sample, cone beam of thesis sec. 2.8")
+    plot_projections(projections, angles, path=png_path, title="grainlab tomo demo: cone-beam projections")
     summary = {"output": [h5_path, png_path], "grains": int(labels.max()), "volume": list(volume.shape),
                "projections": list(projections.shape), "sample_s": round(t1 - t0, 3),
                "project_s": round(t2 - t1, 4), "threads": grainlab.get_num_threads()}
@@ -86,7 +87,8 @@ def _ddpc_demo(args) -> int:
     out = args.output
     h5_path = os.path.join(out, "ddpc_result.h5")
     png_path = os.path.join(out, "ddpc_motions.png")
-    if _refuse_to_overwrite("grainlab ddpc demo", (h5_path, png_path), args.overwrite):
+    command = "grainlab demo" if args.command == "demo" else "grainlab ddpc demo"
+    if _refuse_to_overwrite(command, (h5_path, png_path), args.overwrite):
         return 2
     volume, labels = syringe_sample(n_grains=args.grains, size=args.size, seed=args.seed)
     grains = GrainSet.from_labels(volume.data.astype(np.float64), labels, 1.0)
@@ -117,23 +119,30 @@ def main(argv=None) -> int:
     p = sub.add_parser("info", help="version, OpenMP and threads")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_info)
-    p = sub.add_parser("demo", help="project the built-in grain sample; write HDF5 + PNG")
-    p.add_argument("--output", default="grainlab-demo", help="output folder (default: grainlab-demo)")
-    p.add_argument("--size", type=int, default=64, help="voxels per side of the sample (default 64)")
-    p.add_argument("--grains", type=int, default=15, help="number of grains (default 15, as in sec. 2.8)")
-    p.add_argument("--angles", type=int, default=4, help="number of projections over 360 degrees (default 4)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--overwrite", action="store_true", help="replace existing demo files")
-    p.set_defaults(func=_demo)
+    def add_ddpc_demo(parser_, output):
+        parser_.add_argument("--output", default=output, help=f"output folder (default: {output})")
+        parser_.add_argument("--size", type=int, default=40, help="voxels per side of the sample (default 40)")
+        parser_.add_argument("--grains", type=int, default=6, help="number of grains (default 6)")
+        parser_.add_argument("--seed", type=int, default=0)
+        parser_.add_argument("--overwrite", action="store_true", help="replace existing result files")
+        parser_.set_defaults(func=_ddpc_demo)
+
+    add_ddpc_demo(sub.add_parser("demo", help="the main job: D-DPC on the built-in synthetic 3D sample "
+                                              "(same as 'grainlab ddpc demo')"), "grainlab-demo")
     p = sub.add_parser("ddpc", help="D-DPC commands")
     ddpc_sub = p.add_subparsers(dest="ddpc_command", required=True)
-    d = ddpc_sub.add_parser("demo", help="correlate grain motions on a synthetic 3D sample; write HDF5 + PNG")
-    d.add_argument("--output", default="grainlab-ddpc-demo")
-    d.add_argument("--size", type=int, default=40, help="voxels per side of the sample (default 40)")
-    d.add_argument("--grains", type=int, default=6)
-    d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--overwrite", action="store_true")
-    d.set_defaults(func=_ddpc_demo)
+    add_ddpc_demo(ddpc_sub.add_parser("demo", help="correlate grain motions on a synthetic 3D sample; write HDF5 + PNG"),
+                  "grainlab-ddpc-demo")
+    p = sub.add_parser("tomo", help="tomography commands")
+    tomo_sub = p.add_subparsers(dest="tomo_command", required=True)
+    t = tomo_sub.add_parser("demo", help="project the built-in grain sample; write HDF5 + PNG")
+    t.add_argument("--output", default="grainlab-tomo-demo", help="output folder (default: grainlab-tomo-demo)")
+    t.add_argument("--size", type=int, default=64, help="voxels per side of the sample (default 64)")
+    t.add_argument("--grains", type=int, default=15, help="number of grains (default 15, as in sec. 2.8)")
+    t.add_argument("--angles", type=int, default=4, help="number of projections over 360 degrees (default 4)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--overwrite", action="store_true", help="replace existing demo files")
+    t.set_defaults(func=_demo)
     args = parser.parse_args(argv)
     return args.func(args)
 
