@@ -5,7 +5,10 @@ i.e. ~20-26 vox diameter by default, with an internal attenuation gradient) on a
 own box (``GrainSet.from_volumes``), so 10 000 grains never need the whole volume.  Geometry:
 cone beam, magnification 2, 2-unit pixels (one voxel in the sample plane), detector wide enough
 for the whole rotated sample, 4 projections (0, 45, 90, 135 deg).  Motions: u in [-1, 1] vox,
-w in [-6, 6] deg per component, data from the model (exact zero of F), start at q = 0.
+w in [-6, 6] deg per component, data from the model (exact zero of F), start at q = 0.  Beam:
+``--subrays 2`` (2 x 2 integrated sub-rays, (3.27)) by default -- the lumped beam's chord model
+is a staircase in sub-voxel motions on rays nearly parallel to voxel faces, which puts
+secondary minima in F within a few degrees of the solution.
 
 Prints JSON lines (common.emit):
 
@@ -15,7 +18,7 @@ Prints JSON lines (common.emit):
   the extra memory of the solve (peak RSS during correlate minus RSS before), error vs truth.
 * ``ddpc.scipy_*``: ``scipy.optimize.least_squares(method="trf")`` on the same residual from
   the same start, with finite differences on the Jacobian's sparsity (what SciPy alone offers)
-  and with our analytic Jacobian, and the ratio to grainlab.
+  and with our C++ one-voxel secant Jacobian, and the ratio to grainlab.
 
     python benchmarks/bench_ddpc.py --grains-per-side 6 --scipy          # 216 grains vs SciPy
     python benchmarks/bench_ddpc.py --grains-per-side 10 --threads 1,2   # 1000 grains
@@ -109,6 +112,8 @@ def main() -> None:
     ap.add_argument("--scipy", action="store_true", help="also run scipy.optimize.least_squares")
     ap.add_argument("--max-iterations", type=int, default=100)
     ap.add_argument("--jacobian", default="secant", help="correlate's jacobian option")
+    ap.add_argument("--subrays", type=int, default=2,
+                    help="beam model of data and solver: 1 lumped, n = n x n integrated sub-rays (default 2)")
     args = ap.parse_args()
     all_threads = grainlab.get_num_threads()
     threads = [all_threads if t == "all" else int(t) for t in args.threads.split(",")]
@@ -118,21 +123,23 @@ def main() -> None:
     t_build = time.perf_counter() - t
     geo = bench_geometry(size)
     q_true = np.c_[rng.uniform(-1, 1, (gs.n_grains, 3)), np.deg2rad(rng.uniform(-6, 6, (gs.n_grains, 3)))]
-    p = gs.project(geo, q_true)
+    sub = args.subrays
+    p = gs.project(geo, q_true, subrays=sub)
     q0 = np.zeros_like(q_true)
     params = {"grains": gs.n_grains, "sample_box": size, "grain_size_vox": [float(gs.size.min()), float(gs.size.max())],
               "grain_voxels_MiB": gs._data.nbytes / 2**20, "detector": list(geo.detector_shape), "angles": 4,
-              "pixels": int(p.size), "build_seconds": t_build}
+              "pixels": int(p.size), "subrays": sub, "build_seconds": t_build}
 
     grainlab.set_num_threads(all_threads)
-    jac = gs.block_jacobian(geo, q0)
-    t_proj, _ = median_time(lambda: gs.project(geo, q0), args.repeat)
-    t_jac, _ = median_time(lambda: gs.block_jacobian(geo, q0), args.repeat)
+    jac = gs.block_jacobian(geo, q0, subrays=sub)
+    t_proj, _ = median_time(lambda: gs.project(geo, q0, subrays=sub), args.repeat)
+    t_jac, _ = median_time(lambda: gs.block_jacobian(geo, q0, subrays=sub), args.repeat)
+    t_sec, _ = median_time(lambda: gs.block_jacobian(geo, q0, subrays=sub, secant_step=1.0), args.repeat)
     v = rng.normal(size=jac.shape[1])
     t_jv, _ = median_time(lambda: jac.matvec(v), args.repeat)
     t_jtr, _ = median_time(lambda: jac.rmatvec(p), args.repeat)
     emit({"name": "ddpc.kernels", "params": {**params, "threads": all_threads}, "project_seconds": t_proj,
-          "jacobian_seconds": t_jac, "jv_seconds": t_jv, "jtr_seconds": t_jtr,
+          "jacobian_seconds": t_jac, "secant_jacobian_seconds": t_sec, "jv_seconds": t_jv, "jtr_seconds": t_jtr,
           "jacobian_MiB": jac.nbytes / 2**20, "jacobian_values": int(jac.values.size)})
     jac = None  # free it before the solves
 
@@ -141,7 +148,7 @@ def main() -> None:
         for nt in threads:
             grainlab.set_num_threads(nt)
             t = time.perf_counter()
-            res, extra = peak_rss_during(lambda: correlate(gs, geo, p, q0=q0, gray_affine=False, linear_solver=solver,
+            res, extra = peak_rss_during(lambda: correlate(gs, geo, p, q0=q0, gray_affine=False, linear_solver=solver, subrays=sub,
                                                            jacobian=args.jacobian, max_iterations=args.max_iterations))
             wall = time.perf_counter() - t
             if t_ours is None or (solver == "cg" and nt == all_threads):
@@ -164,7 +171,7 @@ def main() -> None:
     y = p.ravel().astype(np.float64)
 
     def fun(x):
-        return gs.project(geo, x.reshape(q0.shape)).ravel() - y
+        return gs.project(geo, x.reshape(q0.shape), subrays=sub).ravel() - y
 
     sparsity = gs.jacobian(geo, q0) != 0
     t = time.perf_counter()
@@ -176,10 +183,11 @@ def main() -> None:
           "speedup_grainlab": t_fd / t_ours})
 
     t = time.perf_counter()
-    an = least_squares(fun, q0.ravel(), jac=lambda x: gs.jacobian(geo, x.reshape(q0.shape)), method="trf",
+    an = least_squares(fun, q0.ravel(), jac=lambda x: gs.jacobian(geo, x.reshape(q0.shape), subrays=sub, secant_step=1.0),
+                       method="trf",
                        x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=500)
     t_an = time.perf_counter() - t
-    emit({"name": "ddpc.scipy_trf_analytic_jac", "params": params, "seconds": t_an, "nfev": int(an.nfev),
+    emit({"name": "ddpc.scipy_trf_secant_jac", "params": params, "seconds": t_an, "nfev": int(an.nfev),
           "njev": int(an.njev), "final_cost": float(2 * an.cost),
           "max_error": float(np.abs(an.x.reshape(q0.shape) - q_true).max()), "speedup_grainlab": t_an / t_ours})
 

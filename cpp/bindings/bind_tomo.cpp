@@ -304,6 +304,13 @@ class PyBlockJacobian {
     jac_.apply_transpose(r.data(), out.mutable_data());
     return out;
   }
+  carray<double> footprint_sums(const carray<double>& x) const {
+    if (x.size() != jac_.n_pixels()) throw std::invalid_argument("x must have one entry per detector pixel");
+    carray<double> out(std::vector<py::ssize_t>{fp_.shape(0)});
+    py::gil_scoped_release release;
+    jac_.footprint_sums(x.data(), out.mutable_data());
+    return out;
+  }
   carray<double> gram_blocks() const {
     const py::ssize_t n = fp_.shape(0), d = jac_.dofs();
     carray<double> out(std::vector<py::ssize_t>{n, d, d});
@@ -344,6 +351,8 @@ void bind_tomo(py::module_& m) {
            py::arg("dofs"))
       .def("apply", &PyBlockJacobian::apply, py::arg("v").noconvert(), "J v, shaped like the projections.")
       .def("apply_transpose", &PyBlockJacobian::apply_transpose, py::arg("r").noconvert(), "J^T r (flat).")
+      .def("footprint_sums", &PyBlockJacobian::footprint_sums, py::arg("x").noconvert(),
+           "Per-grain sums of a pixel vector over the footprints.")
       .def("gram_blocks", &PyBlockJacobian::gram_blocks, "Per-grain J_g^T J_g, (n, dofs, dofs).");
   m.def("chord_2d", &chord_2d_py, py::arg("r"), py::arg("alpha"), py::arg("l"),
         "Naive chord C(r, alpha) of a square voxel (2.19) and its derivatives (dC/dr, dC/dalpha).");

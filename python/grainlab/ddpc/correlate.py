@@ -31,6 +31,8 @@ from .normal_equations import LINEAR_SOLVERS, NormalEquations
 
 __all__ = ["JACOBIANS", "STATUS", "CorrelationResult", "correlate"]
 
+# Largest damping: a step then moves no unknown by more than ~1e-8 of its Gauss-Newton size.
+_LAMBDA_MAX = 1e16
 #: Jacobian options of :func:`correlate`.
 JACOBIANS = ("secant", "analytic", "finite-difference")
 #: Per-grain outcomes.
@@ -214,7 +216,23 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     r = residual(q, a, b)
     cost = [float(r @ r)]
     damping = []
-    lam, nu = 1e-3, 2.0  # damping relative to the curvature: lambda diag(N) (Marquardt)
+    # damping relative to the curvature, lambda diag(N) (Marquardt): one lambda per grain (and
+    # one for the gray levels), so that a grain at a kink of F does not hold the others back
+    n_g = grains.n_grains
+    lam = np.full(n_g + (1 if gray_affine else 0), 1e-3)
+    nu = np.full_like(lam, 2.0)
+
+    def _trial(delta):
+        """(dq, q, r, F, gain ratio, a, b) after the step delta."""
+        dq_ = (delta[:n_q] * scale).reshape(q.shape)
+        a_, b_ = (a + delta[n_q], b + delta[n_q + 1]) if gray_affine else (a, b)
+        t0_ = time.perf_counter()
+        r_ = residual(q + dq_, a_, b_)
+        timing["projection"] += time.perf_counter() - t0_
+        f_ = float(r_ @ r_)
+        predicted_ = ne.model_decrease(delta)
+        rho_ = (cost[-1] - f_) / predicted_ if predicted_ > 0 else -1.0
+        return dq_, q + dq_, r_, f_, rho_, a_, b_
     message = "maximum number of iterations reached"
     bar = None
     if progress:
@@ -246,41 +264,64 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         if not ne.diag.max() > 0:
             message = "the projections do not depend on any unknown (nothing observable)"
             break
+        r2 = r * r
         while True:
             t0 = time.perf_counter()
             delta = ne.solve(lam, active, tolerance=cg_tolerance)
-            predicted = ne.model_decrease(delta)
+            r_pred = ne.predicted_residual(delta)
             timing["linear_solve"] += time.perf_counter() - t0
-            dq = (delta[:n_q] * scale).reshape(q.shape)
-            q_new = q + dq
-            a_new, b_new = (a + delta[n_q], b + delta[n_q + 1]) if gray_affine else (a, b)
-            t0 = time.perf_counter()
-            r_new = residual(q_new, a_new, b_new)
-            timing["projection"] += time.perf_counter() - t0
-            f_new = float(r_new @ r_new)
-            rho = (cost[-1] - f_new) / predicted if predicted > 0 else -1.0
+            trial = _trial(delta)
+            # Per-grain gain ratios on the footprints: a grain whose own pixels got worse than
+            # its linear model promised (a kink of F, Fig. 2.13, or a secondary minimum) keeps
+            # its place and more damping, instead of holding every other grain back.
+            predicted_i = jq.footprint_sums(r2 - r_pred * r_pred)
+            actual_i = jq.footprint_sums(r2 - trial[2] * trial[2])
+            rho_i = np.where(predicted_i > 0, actual_i / np.where(predicted_i > 0, predicted_i, 1.0), -1.0)
+            bad = rho_i <= 0
+            rho = trial[4]
+            if bad.any() and not bad.all():
+                kept = delta.copy()
+                kept[:n_q].reshape(-1, nd)[bad] = 0.0
+                retry = _trial(kept)
+                if retry[4] > 0:
+                    delta, trial, rho = kept, retry, retry[4]
+                    lam[:n_g][bad] = np.minimum(lam[:n_g][bad] * nu[:n_g][bad], _LAMBDA_MAX)
+                    nu[:n_g][bad] = np.minimum(2.0 * nu[:n_g][bad], 1e6)
+                    rho_i[bad] = np.nan      # updated above
             if rho > 0:
                 break
-            lam *= nu
-            nu = min(2.0 * nu, 1e6)
-            if lam > 1e16:
+            lam = np.minimum(lam * nu, _LAMBDA_MAX)
+            nu = np.minimum(2.0 * nu, 1e6)
+            if lam.min() >= _LAMBDA_MAX:
                 message = "no decrease of F possible (non-smooth point or singular)"
                 break
         if rho <= 0:
             break
+        dq, q_new, r_new, f_new = trial[0], trial[1], trial[2], trial[3]
+        a_new, b_new = trial[5], trial[6]
         decrease = cost[-1] - f_new
         q, a, b, r = q_new, a_new, b_new, r_new
         cost.append(f_new)
-        damping.append(lam)
+        damping.append(float(np.median(lam)))
         last_step = np.abs(dq)
         if adaptive:
             # the secant's smoothing length follows the steps: twice each grain's last move, at
             # most a voxel; below 1e-4 voxel the secant is the local derivative up to the kinks
             # and the analytic derivative, 13 times cheaper, is used (step 0 in the kernel)
+            # A grain held back because its linear model failed (reverted, rho_i <= 0) is at a
+            # kink within the secant's reach: its smoothing length grows 4-fold instead.
             moved = np.max(np.c_[last_step[:, :nt], last_step[:, nt:] * grains.size[:, None]], axis=1)
-            steps = np.where(2.0 * moved < 1e-4 * h_vox, 0.0, np.minimum(2.0 * moved, h_vox))
-        lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-        nu = 2.0
+            follow = np.where(2.0 * moved < 1e-4 * h_vox, 0.0, np.minimum(2.0 * moved, h_vox))
+            widened = np.minimum(np.where(steps > 0, 4.0 * steps, 1e-3 * h_vox), h_vox)
+            steps = np.where(np.isfinite(rho_i), follow, widened)
+        # Nielsen's update, per grain from its own gain ratio (the gray levels from the global one)
+        good = np.isfinite(rho_i)
+        factor = lambda x: np.maximum(1.0 / 3.0, 1.0 - (2.0 * np.clip(x, 0.0, 1.0) - 1.0) ** 3)  # noqa: E731
+        lam[:n_g][good] *= factor(rho_i[good])
+        nu[:n_g][good] = 2.0
+        if gray_affine:
+            lam[n_g] *= factor(rho)
+            nu[n_g] = 2.0
         jq = None
         if bar is not None:
             bar.update(1)
@@ -290,7 +331,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         # Small steps only mean convergence when they are not forced by heavy damping: at a
         # kink of F (a ray through a voxel edge, Fig. 2.13) or a non-smooth local minimum the
         # Gauss-Newton model fails, lambda grows and the steps shrink without F being stationary.
-        damped = lam > 1.0
+        damped = lam.max() > 1.0
         if small_u and small_w:
             message = _stall_or_floor(ne, active, sigma, cg_tolerance) if damped else "step below tolerance"
             break

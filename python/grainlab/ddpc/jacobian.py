@@ -68,6 +68,10 @@ class BlockJacobian:
         """J^T r; r is a projection-shaped or flat pixel vector."""
         return self._op.apply_transpose(np.ascontiguousarray(r, dtype=np.float64).ravel())
 
+    def footprint_sums(self, x) -> np.ndarray:
+        """Per-grain sums of a pixel vector (e.g. squared residuals) over each footprint."""
+        return self._op.footprint_sums(np.ascontiguousarray(x, dtype=np.float64).ravel())
+
     def gram_blocks(self) -> np.ndarray:
         """Per-grain Fisher blocks J_i^T J_i, shape (n_grains, dofs, dofs) (3.9a), (3.12)."""
         return self._op.gram_blocks()

@@ -84,9 +84,27 @@ class NormalEquations:
         ad = self.apply_a(delta)
         return float(-2.0 * (self.g @ delta) - ad @ ad)
 
+    def predicted_residual(self, delta) -> np.ndarray:
+        """r + A delta, the residual the linear model predicts after the step."""
+        return self.r + self.apply_a(delta)
+
+    def _damping(self, lam) -> np.ndarray:
+        """lambda per unknown from a scalar, or from one value per grain (+ one for the gray
+        levels when they are fitted)."""
+        lam = np.asarray(lam, dtype=np.float64)
+        if lam.ndim == 0:
+            return np.full(self.size, float(lam))
+        n_g = self.n_q // self.nd
+        if lam.shape != (n_g + (1 if self.m else 0),):
+            raise ValueError("lambda must be a scalar or one value per grain (+1 for the gray levels)")
+        out = np.repeat(lam[:n_g], self.nd)
+        return out if not self.m else np.concatenate([out, np.full(self.m, lam[n_g])])
+
     # -- solves ------------------------------------------------------------------------------
-    def solve(self, lam: float, active, tolerance: float = 1e-10, max_iterations: int = 1000) -> np.ndarray:
-        """delta of (N + lam D) delta = -g on the active unknowns (zero elsewhere)."""
+    def solve(self, lam, active, tolerance: float = 1e-10, max_iterations: int = 1000) -> np.ndarray:
+        """delta of (N + Lambda D) delta = -g on the active unknowns (zero elsewhere); lam is a
+        scalar or one damping per grain (+ one for the gray levels), see :meth:`_damping`."""
+        lam = self._damping(lam)
         if self.method == "direct":
             return self._solve_direct(lam, active)
         return self._solve_cg(lam, active, tolerance, max_iterations)
@@ -101,7 +119,7 @@ class NormalEquations:
 
     def _solve_direct(self, lam, active) -> np.ndarray:
         n_act = self._assembled()[active][:, active]
-        lhs = (n_act + sparse.diags(lam * self.diag[active])).tocsc()
+        lhs = (n_act + sparse.diags(lam[active] * self.diag[active])).tocsc()
         delta = np.zeros(self.size)
         delta[active] = splinalg.spsolve(lhs, -self.g[active])
         return delta
@@ -111,7 +129,7 @@ class NormalEquations:
         act_q = active[:self.n_q].reshape(n_g, nd)
         b = self.blocks.copy()
         idx = np.arange(nd)
-        b[:, idx, idx] *= 1.0 + lam
+        b[:, idx, idx] *= 1.0 + lam[:self.n_q].reshape(n_g, nd)
         # inactive unknowns: decouple them (identity row/column), their updates are masked
         b *= act_q[:, :, None] & act_q[:, None, :]
         b[:, idx, idx] += ~act_q
@@ -120,7 +138,7 @@ class NormalEquations:
         if self.gray is not None:
             act_e = active[self.n_q:]
             e = self.gray_block * (act_e[:, None] & act_e[None, :])
-            e[np.diag_indices(self.m)] *= 1.0 + lam
+            e[np.diag_indices(self.m)] *= 1.0 + lam[self.n_q:]
             e[np.diag_indices(self.m)] += ~act_e
             inv_e = np.linalg.inv(e)
 

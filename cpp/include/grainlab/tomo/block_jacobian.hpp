@@ -70,6 +70,22 @@ class BlockJacobian {
     if (dofs_ == 6) return apply_transpose_t<6>(r, out);
     apply_transpose_t<3>(r, out);
   }
+  // out (n_grains) = sum of x (n_pixels) over each grain's footprint: the share of a pixel
+  // quantity (e.g. squared residuals) that grain g's motion can change.
+  void footprint_sums(const double* x, double* out) const {
+#ifdef GRAINLAB_HAS_OPENMP
+#pragma omp parallel for schedule(dynamic, 1)
+#endif
+    for (index_t g = 0; g < n_grains_; ++g) {
+      double acc = 0.0;
+      for (index_t a = 0; a < n_angles_; ++a) {
+        const index_t* f = fp(g, a);
+        for (index_t i = f[0]; i < f[1]; ++i)
+          for (index_t j = f[2]; j < f[3]; ++j) acc += x[(a * rows_ + i) * cols_ + j];
+      }
+      out[g] = acc;
+    }
+  }
   // out (n_grains, dofs, dofs) = J_g^T J_g, row-major.
   void gram_blocks(double* out) const {
     if (dofs_ == 6) return gram_blocks_t<6>(out);
