@@ -109,7 +109,10 @@ def main() -> None:
     ap.add_argument("--solvers", default="cg", help="comma-separated: cg,direct")
     ap.add_argument("--threads", default="all", help="comma-separated thread counts, 'all' = all cores")
     ap.add_argument("--repeat", type=int, default=3, help="timed runs of each kernel")
+    ap.add_argument("--solve-all-threads", action="store_true",
+                    help="run the solver at every --threads count (default: the first only; kernels at all)")
     ap.add_argument("--scipy", action="store_true", help="also run scipy.optimize.least_squares")
+    ap.add_argument("--scipy-budget", type=float, default=1800.0, help="wall-clock seconds per SciPy run")
     ap.add_argument("--max-iterations", type=int, default=100)
     ap.add_argument("--jacobian", default="secant", help="correlate's jacobian option")
     ap.add_argument("--subrays", type=int, default=2,
@@ -130,29 +133,31 @@ def main() -> None:
               "grain_voxels_MiB": gs._data.nbytes / 2**20, "detector": list(geo.detector_shape), "angles": 4,
               "pixels": int(p.size), "subrays": sub, "build_seconds": t_build}
 
-    grainlab.set_num_threads(all_threads)
-    jac = gs.block_jacobian(geo, q0, subrays=sub)
-    t_proj, _ = median_time(lambda: gs.project(geo, q0, subrays=sub), args.repeat)
-    t_jac, _ = median_time(lambda: gs.block_jacobian(geo, q0, subrays=sub), args.repeat)
-    t_sec, _ = median_time(lambda: gs.block_jacobian(geo, q0, subrays=sub, secant_step=1.0), args.repeat)
-    v = rng.normal(size=jac.shape[1])
-    t_jv, _ = median_time(lambda: jac.matvec(v), args.repeat)
-    t_jtr, _ = median_time(lambda: jac.rmatvec(p), args.repeat)
-    emit({"name": "ddpc.kernels", "params": {**params, "threads": all_threads}, "project_seconds": t_proj,
-          "jacobian_seconds": t_jac, "secant_jacobian_seconds": t_sec, "jv_seconds": t_jv, "jtr_seconds": t_jtr,
-          "jacobian_MiB": jac.nbytes / 2**20, "jacobian_values": int(jac.values.size)})
+    for nt in threads:               # kernel timings at every thread count
+        grainlab.set_num_threads(nt)
+        jac = gs.block_jacobian(geo, q0, subrays=sub)
+        t_proj, _ = median_time(lambda: gs.project(geo, q0, subrays=sub), args.repeat)
+        t_jac, _ = median_time(lambda: gs.block_jacobian(geo, q0, subrays=sub), args.repeat)
+        t_sec, _ = median_time(lambda: gs.block_jacobian(geo, q0, subrays=sub, secant_step=1.0), args.repeat)
+        v = rng.normal(size=jac.shape[1])
+        t_jv, _ = median_time(lambda: jac.matvec(v), args.repeat)
+        t_jtr, _ = median_time(lambda: jac.rmatvec(p), args.repeat)
+        emit({"name": "ddpc.kernels", "params": {**params, "threads": nt}, "project_seconds": t_proj,
+              "jacobian_seconds": t_jac, "secant_jacobian_seconds": t_sec, "jv_seconds": t_jv, "jtr_seconds": t_jtr,
+              "jacobian_MiB": jac.nbytes / 2**20, "jacobian_values": int(jac.values.size)})
     jac = None  # free it before the solves
 
-    t_ours = None
+    t_ours, res_ours = None, None
+    solve_threads = threads if args.solve_all_threads else threads[:1]
     for solver in args.solvers.split(","):
-        for nt in threads:
+        for nt in solve_threads:
             grainlab.set_num_threads(nt)
             t = time.perf_counter()
             res, extra = peak_rss_during(lambda: correlate(gs, geo, p, q0=q0, gray_affine=False, linear_solver=solver, subrays=sub,
                                                            jacobian=args.jacobian, max_iterations=args.max_iterations))
             wall = time.perf_counter() - t
             if t_ours is None or (solver == "cg" and nt == all_threads):
-                t_ours = wall
+                t_ours, res_ours = wall, res
             it = max(res.iterations, 1)
             emit({"name": "ddpc.grainlab", "params": {**params, "threads": nt, "linear_solver": solver, "jacobian": args.jacobian},
                   "seconds": wall, "iterations": res.iterations, "message": res.message,
@@ -169,27 +174,49 @@ def main() -> None:
     if not args.scipy:
         return
     y = p.ravel().astype(np.float64)
+    ours_cost, ours_err = res_ours.cost[-1], float(np.abs(res_ours.q - q_true).max())
 
-    def fun(x):
-        return gs.project(geo, x.reshape(q0.shape), subrays=sub).ravel() - y
+    class Track:
+        """The residual with a wall-clock budget and a record of the best point, so that a
+        SciPy run that would take hours is stopped and reported where it stands, and the time
+        at which it first reaches grainlab's final F is known."""
 
-    sparsity = gs.jacobian(geo, q0) != 0
-    t = time.perf_counter()
-    fd = least_squares(fun, q0.ravel(), method="trf", jac_sparsity=sparsity, x_scale="jac", xtol=1e-15, ftol=1e-15,
-                       gtol=1e-15, max_nfev=2000)
-    t_fd = time.perf_counter() - t
-    emit({"name": "ddpc.scipy_trf_fd_sparsity", "params": params, "seconds": t_fd, "nfev": int(fd.nfev),
-          "final_cost": float(2 * fd.cost), "max_error": float(np.abs(fd.x.reshape(q0.shape) - q_true).max()),
-          "speedup_grainlab": t_fd / t_ours})
+        def __init__(self, budget):
+            self.t0, self.budget = time.perf_counter(), budget
+            self.best = (np.inf, q0.ravel().copy())
+            self.t_match = None
 
-    t = time.perf_counter()
-    an = least_squares(fun, q0.ravel(), jac=lambda x: gs.jacobian(geo, x.reshape(q0.shape), subrays=sub, secant_step=1.0),
-                       method="trf",
-                       x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=500)
-    t_an = time.perf_counter() - t
-    emit({"name": "ddpc.scipy_trf_secant_jac", "params": params, "seconds": t_an, "nfev": int(an.nfev),
-          "njev": int(an.njev), "final_cost": float(2 * an.cost),
-          "max_error": float(np.abs(an.x.reshape(q0.shape) - q_true).max()), "speedup_grainlab": t_an / t_ours})
+        def __call__(self, x):
+            if time.perf_counter() - self.t0 > self.budget:
+                raise TimeoutError
+            rr = gs.project(geo, x.reshape(q0.shape), subrays=sub).ravel() - y
+            f = float(rr @ rr)
+            if f < self.best[0]:
+                self.best = (f, x.copy())
+            if self.t_match is None and f <= ours_cost:
+                self.t_match = time.perf_counter() - self.t0
+            return rr
+
+    def run_scipy(name, **kw):
+        track = Track(args.scipy_budget)
+        try:
+            out = least_squares(track, q0.ravel(), method="trf", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15,
+                                **kw)
+            finished, nfev = True, int(out.nfev)
+        except TimeoutError:
+            finished, nfev = False, None
+        wall = time.perf_counter() - track.t0
+        f_best, x_best = track.best
+        emit({"name": name, "params": params, "seconds": wall, "finished": finished, "nfev": nfev,
+              "best_cost": f_best, "max_error": float(np.abs(x_best.reshape(q0.shape) - q_true).max()),
+              "grainlab_cost": ours_cost, "grainlab_max_error": ours_err, "grainlab_seconds": t_ours,
+              "seconds_to_grainlab_cost": track.t_match,
+              "speedup_grainlab": (track.t_match if track.t_match is not None else wall) / t_ours,
+              "speedup_is_lower_bound": track.t_match is None})
+
+    run_scipy("ddpc.scipy_trf_fd_sparsity", jac_sparsity=gs.jacobian(geo, q0) != 0, max_nfev=2000)
+    run_scipy("ddpc.scipy_trf_secant_jac", max_nfev=500,
+              jac=lambda x: gs.jacobian(geo, x.reshape(q0.shape), subrays=sub, secant_step=1.0))
 
 
 if __name__ == "__main__":
