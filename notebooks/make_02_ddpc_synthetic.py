@@ -252,8 +252,10 @@ plt.show()
 """),
     md(r"""
 **Small motions** (thesis sec. 2.6): $u_x, u_z \in [-1, 1]$ voxels and $\omega \in [-6°, 6°]$ at
-random, two projections, gray-level pair $(a, b)$ fitted, from $\mathbf q_0 = 0$; analytic and
-finite-difference Jacobians.
+random, two projections, gray-level pair $(a, b)$ fitted, from $\mathbf q_0 = 0$; the three
+Jacobians of `correlate`: the adaptive secant (default; pixel-level central differences whose step
+follows the solver), the analytic derivative of the chord model, and the thesis's fixed-step finite
+differences.
 """),
     code(r"""
 geo_a = Parallel2D(1.0, n_det, [22.5, 112.5])
@@ -262,12 +264,33 @@ q_small[:, :2] = rng.uniform(-1.0, 1.0, (n, 2))
 q_small[:, 2] = np.deg2rad(rng.uniform(-6.0, 6.0, n))
 P_small = grains.project(geo_a, q_small)
 print(f"{'jacobian':<18} {'max|du| (vox)':>14} {'max|dw| (deg)':>14} {'it':>4} {'time (s)':>9}  statuses / message")
-for jac in ("analytic", "finite-difference"):
+for jac in ("secant", "analytic", "finite-difference"):
     res = correlate(grains, geo_a, P_small, jacobian=jac)
     err = res.q - q_small
     sts = {s: res.status.count(s) for s in set(res.status)}
     print(f"{jac:<18} {np.abs(err[:, :2]).max():14.2e} {np.rad2deg(np.abs(err[:, 2])).max():14.2e} "
           f"{res.iterations:4d} {res.seconds:9.3f}  {sts} / {res.message}  (a - 1 = {res.a - 1:.1e}, b = {res.b:.1e})")
+"""),
+    md(r"""
+**Variable scaling** (Fig. 2.12; the thesis: 31 → 25 iterations on average over 10 runs).  Runs
+with rotations scaled by the grain size ($\tilde\omega = \omega d$) and unscaled, several random
+small-motion draws.  Our damping is Marquardt's $\lambda\,\mathrm{diag}(\mathbf N)$, which makes
+the Levenberg–Marquardt step invariant to a diagonal rescaling of the unknowns, so the two
+columns should agree; the thesis's gain came with a damping that is not scale-invariant.
+"""),
+    code(r"""
+n_runs = 3 if SMALL else 10
+its = {True: [], False: []}
+for run in range(n_runs):
+    r_ = np.random.default_rng(100 + run)
+    q_ = np.c_[r_.uniform(-1, 1, (n, 2)), np.deg2rad(r_.uniform(-6, 6, n))]
+    p_ = grains.project(geo_a, q_)
+    for scaled in (True, False):
+        res = correlate(grains, geo_a, p_, gray_affine=False, scale_rotations=scaled)
+        assert res.converged and np.abs(res.q - q_).max() < 1e-8
+        its[scaled].append(res.iterations)
+print(f"mean LM iterations over {n_runs} runs: scaled {np.mean(its[True]):.1f}, unscaled {np.mean(its[False]):.1f}"
+      f" (per run: {its[True]} / {its[False]})")
 """),
     md(r"""
 **Larger motions** (Table 2.2): $\underline u^{(i)} = 0.15\,\underline x^{(i)}$ (2.36) and

@@ -72,3 +72,50 @@ def test_monte_carlo_matches_fisher_prediction():
     again = monte_carlo(gs, geo, q_true, sigma=0.5, n_realisations=8, seed=7, workers=1)
     a = monte_carlo(gs, geo, q_true, sigma=0.5, n_realisations=8, seed=7, workers=2)
     np.testing.assert_array_equal(again["dq"], a["dq"])
+
+
+def test_one_projection_is_singular_and_a_disc_hides_its_rotation():
+    """(3.14): with one projection M has rank 2 (nothing moves the grain's projection when it
+    slides along the beam); (3.15): for a disc the rotation term of M vanishes up to the
+    voxelisation of its edge, while for the ellipse it does not.  The disc's residual term is a
+    property of the voxel chord model, so it is measured with the one-voxel secant, which
+    smooths the voxel steps (the analytic derivative sees every voxel corner crossing a ray:
+    measured 0.046 for the disc against 0.11 for the ellipse; the secant: 0.005 against 0.11)."""
+    from grainlab.tomo.phantoms import ellipse_image
+
+    ell = ellipse_grain()
+    m1 = fisher(ell, Parallel2D(1.0, 60, [22.5]))[0]
+    ev = np.linalg.eigvalsh(m1)
+    assert ev[0] <= 1e-10 * ev[-1] and ev[1] > 1e-3 * ev[-1]
+    disc_img = ellipse_image((40, 40), 1.0, 11.0, 11.0, supersample=8)
+    disc = GrainSet.from_labels(disc_img, (disc_img > 0).astype(np.int32), 1.0)
+    geo = Parallel2D(1.0, 60, [22.5, 112.5])
+    ratios = {}
+    for name, gs in (("disc", disc), ("ellipse", ell)):
+        m = fisher(gs, geo, secant_step=1.0)[0]
+        d = gs.size[0]
+        ratios[name] = m[2, 2] * d ** -2 / np.mean(np.diag(m)[:2])   # scaled rotation vs translation
+    assert ratios["disc"] < 0.01 and ratios["ellipse"] > 0.05, ratios
+
+
+def test_error_against_number_of_projections():
+    """Fig. 3.2: with n evenly spread projections the Fisher blocks add up, so the predicted
+    translation error falls like n^-1/2 once the angles sample the grain's outline (n >= 4 for
+    this ellipse; measured within 1 % with the one-voxel secant, whereas the analytic chord
+    derivative swings by +-20 % with the views that happen to align with the voxel grid); the
+    Monte-Carlo errors follow at n = 2 and 6 (within 3 relative standard errors of a variance
+    from 200 draws, 3 sqrt(2/199) = 30 %)."""
+    gs = ellipse_grain()
+    stds = {}
+    for n_proj in (2, 4, 8, 16, 32):
+        geo = Parallel2D(1.0, 60, 22.5 + np.arange(n_proj) * 180.0 / n_proj)
+        m = fisher(gs, geo, secant_step=1.0)[0]
+        stds[n_proj] = np.sqrt(np.diag(0.5 ** 2 * np.linalg.inv(m)))
+    ref = stds[32][:2] * np.sqrt(32)
+    for n_proj in (4, 8, 16):
+        np.testing.assert_allclose(stds[n_proj][:2] * np.sqrt(n_proj), ref, rtol=0.03)
+    for n_proj in (2, 6):
+        geo = Parallel2D(1.0, 60, 22.5 + np.arange(n_proj) * 180.0 / n_proj)
+        out = monte_carlo(gs, geo, np.zeros((1, 3)), sigma=0.5, n_realisations=200, seed=3, workers=2)
+        ratio = np.diag(out["covariance"][0]) / np.diag(out["predicted"][0])
+        assert np.all(np.abs(ratio - 1) < 3 * np.sqrt(2 / 199)), (n_proj, ratio)

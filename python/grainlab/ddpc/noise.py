@@ -64,24 +64,24 @@ def realistic_noise(projections, g_min: float, g_max: float, rng: np.random.Gene
     return (-np.log(g_noisy / g_max) / rho).astype(p.dtype)
 
 
-def fisher(grains: GrainSet, geometry, q=None, subrays: int = 1) -> np.ndarray:
-    """Per-grain Fisher blocks M_i = J_i^T J_i, shape (n_grains, d, d) (3.9a), (3.13)."""
-    jac = grains.jacobian(geometry, q, subrays=subrays)
-    nd = grains.n_dofs
-    out = np.empty((grains.n_grains, nd, nd))
-    for i in range(grains.n_grains):
-        block = jac[:, i * nd:(i + 1) * nd]
-        out[i] = (block.T @ block).toarray()
-    return out
+def fisher(grains: GrainSet, geometry, q=None, subrays: int = 1, secant_step=None) -> np.ndarray:
+    """Per-grain Fisher blocks M_i = J_i^T J_i, shape (n_grains, d, d) (3.9a), (3.13), from the
+    analytic Jacobian or, with ``secant_step``, the thesis's finite differences (3.12)."""
+    return grains.block_jacobian(geometry, q, subrays=subrays, secant_step=secant_step).gram_blocks()
 
 
 def monte_carlo(grains: GrainSet, geometry, q_true, sigma: float, n_realisations: int = 100, seed: int = 0,
-                workers: int | None = None, subrays: int = 1, **correlate_options) -> dict:
+                workers: int | None = None, subrays: int = 1, fisher_secant_step=None, **correlate_options) -> dict:
     """Empirical covariance of the D-DPC error under Gaussian noise, beside its prediction.
 
     Projections of the grains at ``q_true`` (the projection model itself, so that the only
     error is the noise) get ``n_realisations`` independent noise draws of standard deviation
-    ``sigma``; each is correlated from ``q_true`` with gray levels fixed.
+    ``sigma``; each is correlated from ``q_true`` with gray levels fixed (other options go to
+    :func:`correlate`).  The prediction uses the analytic Jacobian, or with
+    ``fisher_secant_step`` the thesis's finite differences of that step (3.12) -- the choice for
+    views along the voxel grid (0 and 90 degrees), where the chord model is a staircase in
+    sub-voxel motions and only a secant over the staircase sees its slope.  A singular M_i
+    (e.g. one projection, (3.14)) gives a NaN prediction for that grain.
 
     Returns a dict: ``dq`` (n_realisations, n_grains, d), ``covariance`` (n_grains, d, d) the
     empirical covariance, ``predicted`` sigma^2 M_i^-1 (3.10b), ``fisher`` M_i, and
@@ -92,7 +92,7 @@ def monte_carlo(grains: GrainSet, geometry, q_true, sigma: float, n_realisations
         raise ValueError("n_realisations must be an integer >= 2")
     clean = grains.project(geometry, q_true, subrays=subrays)
     seeds = np.random.SeedSequence(seed).spawn(int(n_realisations))
-    options = dict(gray_affine=False, subrays=subrays, sigma=sigma)
+    options = {"gray_affine": False, "subrays": subrays, "sigma": sigma}
     options.update(correlate_options)
 
     def one(ss):
@@ -103,7 +103,11 @@ def monte_carlo(grains: GrainSet, geometry, q_true, sigma: float, n_realisations
     with ThreadPoolExecutor(max_workers=workers or 1) as pool:
         results = list(pool.map(one, seeds))
     dq = np.stack([r[0] for r in results])
-    m = fisher(grains, geometry, q_true, subrays=subrays)
-    predicted = np.stack([sigma ** 2 * np.linalg.inv(mi) for mi in m])
+    m = fisher(grains, geometry, q_true, subrays=subrays, secant_step=fisher_secant_step)
+    predicted = np.full(m.shape, np.nan)
+    for i, mi in enumerate(m):
+        ev = np.linalg.eigvalsh(mi)
+        if ev.max() > 0 and ev.min() > 1e-12 * ev.max():
+            predicted[i] = sigma ** 2 * np.linalg.inv(mi)
     cov = np.stack([np.cov(dq[:, i, :], rowvar=False) for i in range(grains.n_grains)])
     return {"dq": dq, "covariance": cov, "predicted": predicted, "fisher": m, "status": [r[1] for r in results]}
