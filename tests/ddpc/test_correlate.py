@@ -196,3 +196,27 @@ def test_normal_equations_solve_matches_dense(rng):
         np.testing.assert_allclose(delta, expected, rtol=0, atol=1e-8 * np.abs(expected).max())
         ad = a @ delta
         assert ne.model_decrease(delta) == pytest.approx(-2 * g @ delta - ad @ ad, rel=1e-10)
+
+
+@pytest.mark.slow
+def test_3d_pack_with_noise_matches_fisher_prediction():
+    """Sec. 3.2 in 3D: 64 irregular grains, the near-parallel cone of the star-grain test, 4
+    views, 2 x 2 integrated sub-rays, Gaussian noise at SNR 50 (sigma = max P / 50), started at
+    the truth.  The errors normalised by the predicted standard deviations sqrt(sigma^2
+    diag M_i^-1) (3.10b) must have unit mean square: with 384 of them the sample value has a
+    relative standard error sqrt(2/384) = 7 %; we accept 3 of them (and the block-diagonal
+    approximation (3.13), which neglects the coupling of grains seen along one ray)."""
+    from grainlab.ddpc.noise import gaussian_noise
+
+    rng = np.random.default_rng(5)
+    gs, size = star_pack(rng, per_side=4, dtype=np.float64)
+    geo = ConeBeam3D(4.0 * size, 8.0 * size, 2.0, (int(1.2 * size) + 6,) * 2, [0.0, 45.0, 90.0, 135.0])
+    q_true = small_motion(rng, gs.n_grains, 3)
+    clean = gs.project(geo, q_true, subrays=2)
+    sigma = float(clean.max()) / 50
+    noisy = gaussian_noise(clean, sigma, rng)
+    res = correlate(gs, geo, noisy, q0=q_true, gray_affine=False, subrays=2, sigma=sigma)
+    std = np.sqrt(np.einsum("nii->ni", res.covariance))
+    z = (res.q - q_true) / std
+    ms = float(np.mean(z ** 2))
+    assert abs(ms - 1) < 3 * np.sqrt(2 / z.size), ms

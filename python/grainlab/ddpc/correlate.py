@@ -115,6 +115,20 @@ def _scales(grains: GrainSet) -> np.ndarray:
     return s.ravel()
 
 
+def _below_noise(ne: NormalEquations, last_step, scale, sigma: float) -> bool:
+    """A nearly undamped step that moved every unknown by less than 1 % of its statistical
+    uncertainty sigma sqrt(diag M_i^-1) (3.10b), (3.13): further iterations would only chase
+    the noise (adding at most 1e-4 to the error variance)."""
+    nd = ne.nd
+    std = np.full(last_step.shape, np.inf)
+    s = scale.reshape(-1, nd)
+    for i, block in enumerate(ne.blocks):
+        ev = np.linalg.eigvalsh(block)
+        if ev.max() > 0 and ev.min() > 1e-12 * ev.max():
+            std[i] = float(sigma) * np.sqrt(np.diag(np.linalg.inv(block))) * s[i]   # back to q units
+    return bool(np.all(last_step < 0.01 * std))
+
+
 def _stall_or_floor(ne: NormalEquations, active, sigma: float | None, cg_tolerance: float) -> str:
     """Heavily damped, tiny steps: stationary up to kinks, or stuck?
 
@@ -213,6 +227,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
             return grains.block_jacobian(geometry, qq, subrays=subrays)
         return grains.block_jacobian(geometry, qq, subrays=subrays, secant_step=steps)
 
+    n_unknowns = n_q + (2 if gray_affine else 0)
     r = residual(q, a, b)
     cost = [float(r @ r)]
     damping = []
@@ -264,30 +279,31 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         if not ne.diag.max() > 0:
             message = "the projections do not depend on any unknown (nothing observable)"
             break
+
         r2 = r * r
+        held = np.zeros(n_g, dtype=bool)
         while True:
             t0 = time.perf_counter()
             delta = ne.solve(lam, active, tolerance=cg_tolerance)
             r_pred = ne.predicted_residual(delta)
             timing["linear_solve"] += time.perf_counter() - t0
             trial = _trial(delta)
-            # Per-grain gain ratios on the footprints: a grain whose own pixels got worse than
-            # its linear model promised (a kink of F, Fig. 2.13, or a secondary minimum) keeps
-            # its place and more damping, instead of holding every other grain back.
-            predicted_i = jq.footprint_sums(r2 - r_pred * r_pred)
-            actual_i = jq.footprint_sums(r2 - trial[2] * trial[2])
-            rho_i = np.where(predicted_i > 0, actual_i / np.where(predicted_i > 0, predicted_i, 1.0), -1.0)
-            bad = rho_i <= 0
             rho = trial[4]
-            if bad.any() and not bad.all():
-                kept = delta.copy()
-                kept[:n_q].reshape(-1, nd)[bad] = 0.0
-                retry = _trial(kept)
-                if retry[4] > 0:
-                    delta, trial, rho = kept, retry, retry[4]
-                    lam[:n_g][bad] = np.minimum(lam[:n_g][bad] * nu[:n_g][bad], _LAMBDA_MAX)
-                    nu[:n_g][bad] = np.minimum(2.0 * nu[:n_g][bad], 1e6)
-                    rho_i[bad] = np.nan      # updated above
+            if rho <= 0:
+                # Rescue before damping everyone: the grains whose own footprint got worse than
+                # their linear model promised (a kink of F, Fig. 2.13, or a secondary minimum)
+                # keep their place and get more damping; the others take their step.
+                predicted_i = jq.footprint_sums(r2 - r_pred * r_pred)
+                actual_i = jq.footprint_sums(r2 - trial[2] * trial[2])
+                bad = ~(actual_i > 0) | ~(predicted_i > 0)
+                if bad.any() and not bad.all():
+                    kept = delta.copy()
+                    kept[:n_q].reshape(-1, nd)[bad] = 0.0
+                    retry = _trial(kept)
+                    if retry[4] > 0:
+                        trial, rho, held = retry, retry[4], bad
+                        lam[:n_g][bad] = np.minimum(lam[:n_g][bad] * nu[:n_g][bad], _LAMBDA_MAX)
+                        nu[:n_g][bad] = np.minimum(2.0 * nu[:n_g][bad], 1e6)
             if rho > 0:
                 break
             lam = np.minimum(lam * nu, _LAMBDA_MAX)
@@ -307,20 +323,18 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         if adaptive:
             # the secant's smoothing length follows the steps: twice each grain's last move, at
             # most a voxel; below 1e-4 voxel the secant is the local derivative up to the kinks
-            # and the analytic derivative, 13 times cheaper, is used (step 0 in the kernel)
-            # A grain held back because its linear model failed (reverted, rho_i <= 0) is at a
-            # kink within the secant's reach: its smoothing length grows 4-fold instead.
+            # and the analytic derivative, 13 times cheaper, is used (step 0 in the kernel).
+            # Grains held back keep theirs.
             moved = np.max(np.c_[last_step[:, :nt], last_step[:, nt:] * grains.size[:, None]], axis=1)
             follow = np.where(2.0 * moved < 1e-4 * h_vox, 0.0, np.minimum(2.0 * moved, h_vox))
-            widened = np.minimum(np.where(steps > 0, 4.0 * steps, 1e-3 * h_vox), h_vox)
-            steps = np.where(np.isfinite(rho_i), follow, widened)
-        # Nielsen's update, per grain from its own gain ratio (the gray levels from the global one)
-        good = np.isfinite(rho_i)
-        factor = lambda x: np.maximum(1.0 / 3.0, 1.0 - (2.0 * np.clip(x, 0.0, 1.0) - 1.0) ** 3)  # noqa: E731
-        lam[:n_g][good] *= factor(rho_i[good])
-        nu[:n_g][good] = 2.0
+            steps = np.where(held, steps, follow)
+        # Nielsen's update from the gain ratio of the accepted step, except for the grains that
+        # were held back (their lambda has grown)
+        factor = max(1.0 / 3.0, 1.0 - (2.0 * min(rho, 1.0) - 1.0) ** 3)
+        lam[:n_g][~held] *= factor
+        nu[:n_g][~held] = 2.0
         if gray_affine:
-            lam[n_g] *= factor(rho)
+            lam[n_g] *= factor
             nu[n_g] = 2.0
         jq = None
         if bar is not None:
@@ -332,6 +346,16 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         # kink of F (a ray through a voxel edge, Fig. 2.13) or a non-smooth local minimum the
         # Gauss-Newton model fails, lambda grows and the steps shrink without F being stationary.
         damped = lam.max() > 1.0
+        if sigma is not None and (
+                (not damped and _below_noise(ne, last_step, scale, sigma))
+                or (len(cost) > 5 and cost[-6] - cost[-1] < 1e-3 * float(sigma) ** 2 * n_unknowns)):
+            # What is left to move is noise: a nearly undamped step below 1 % of every
+            # uncertainty, or -- where kinks keep lambda high near a noisy minimum -- five
+            # iterations that together gained less than 1e-3 sigma^2 per unknown, whereas
+            # reaching the minimum from a point one standard deviation away gains ~ sigma^2
+            # per unknown (F - F_min is a chi-square in the unknowns).
+            message = "at the noise floor"
+            break
         if small_u and small_w:
             message = _stall_or_floor(ne, active, sigma, cg_tolerance) if damped else "step below tolerance"
             break
@@ -344,11 +368,15 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     if ne is not None:
         timing["cg_iterations_last_step"] = ne.cg_iterations
 
-    # Fisher blocks M_i = J_i^T J_i (3.9a), block-diagonal approximation (3.13); the Jacobian
-    # of the last iterate is reused when the loop ended before accepting a new one
-    if jq is None:
-        jq = jac(q)
-    n_unknowns = n_q + (2 if gray_affine else 0)
+    # Fisher blocks M_i = J_i^T J_i (3.9a), block-diagonal approximation (3.13), from the exact
+    # derivative of the model at the estimate (the secant's smoothing would understate the
+    # information: measured on a 64-grain pack at SNR 50, mean (dq / predicted std)^2 = 0.88
+    # with the analytic blocks, 0.28 with one-voxel secant blocks); the thesis's fixed-step
+    # differences when those were asked for
+    if jacobian == "finite-difference":
+        jq = jac(q) if jq is None else jq
+    else:
+        jq = grains.block_jacobian(geometry, q, subrays=subrays)
     sig = float(sigma) if sigma is not None else float(np.sqrt(cost[-1] / max(y.size - n_unknowns, 1)))
     fisher = jq.gram_blocks()
     cov = np.full((grains.n_grains, nd, nd), np.nan)
