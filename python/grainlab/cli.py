@@ -101,7 +101,7 @@ def _ddpc_demo(args) -> int:
     measured = 1.05 * grains.project(geometry, q_true) + 0.02      # gain and offset drift (2.42)
     result = correlate(grains, geometry, measured, gray_affine=True)
     os.makedirs(out, exist_ok=True)
-    result.save(h5_path, overwrite=args.overwrite)
+    result.save(h5_path, overwrite=args.overwrite, grains=grains, geometry=geometry, projections=measured)
     plot_motions(q_true, result.q, path=png_path)
     err = np.abs(result.q - q_true)
     print(json.dumps({"output": [h5_path, png_path], "grains": grains.n_grains, "iterations": result.iterations,

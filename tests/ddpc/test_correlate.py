@@ -111,6 +111,7 @@ def test_result_round_trips_through_hdf5(tmp_path):
     with pytest.raises(FileExistsError):
         res.save(path)
     back = type(res).load(path)
+    assert back.damping == res.damping and back.timing == res.timing
     np.testing.assert_array_equal(back.q, res.q)
     np.testing.assert_array_equal(back.covariance, res.covariance)
     assert back.status == res.status and back.message == res.message and back.cost == res.cost
@@ -220,3 +221,27 @@ def test_3d_pack_with_noise_matches_fisher_prediction():
     z = (res.q - q_true) / std
     ms = float(np.mean(z ** 2))
     assert abs(ms - 1) < 3 * np.sqrt(2 / z.size), ms
+
+
+def test_inputs_round_trip_and_rerun_reproduces(tmp_path, rng):
+    """Saved with its inputs, a correlation can be re-run from the file alone, bit for bit."""
+    att, lab = blob_sample(rng, n=3, radius=3.5)
+    gs = GrainSet.from_labels(att, lab, voxel_size=0.5, origin=(1.0, 2.0, 3.0))
+    geo = ConeBeam3D(25.0, 50.0, 0.6, (60, 60), [0.0, 45.0, 90.0, 135.0])
+    p = 1.1 * gs.project(geo, 0.5 * small_motion(rng, gs.n_grains, 3)) + 0.05
+    res = correlate(gs, geo, p)
+    path = tmp_path / "run.h5"
+    res.save(path, grains=gs, geometry=geo, projections=p)
+    with pytest.raises(ValueError, match="all three"):
+        res.save(tmp_path / "other.h5", grains=gs)
+    inputs = type(res).load_inputs(path)
+    back_geo = inputs["geometry"]
+    assert type(back_geo) is type(geo) and back_geo.detector_shape == geo.detector_shape
+    for name in ("source", "det_center", "det_u", "det_v"):
+        np.testing.assert_array_equal(getattr(back_geo.vectors(), name), getattr(geo.vectors(), name))
+    again = correlate(inputs["grains"], inputs["geometry"], inputs["projections"])
+    np.testing.assert_array_equal(again.q, res.q)
+    assert again.cost == res.cost
+    res.save(tmp_path / "bare.h5")
+    with pytest.raises(KeyError, match="no inputs"):
+        type(res).load_inputs(tmp_path / "bare.h5")

@@ -19,6 +19,7 @@ After convergence each grain gets a status and the predicted covariance sigma^2 
 """
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, field
 
@@ -77,24 +78,37 @@ class CorrelationResult:
     def converged(self) -> bool:
         return all(s == "converged" for s in self.status)
 
-    def save(self, path, overwrite: bool = False) -> None:
-        """Write the result to HDF5 (refuses to replace an existing file unless overwrite)."""
-        import os
+    def save(self, path, overwrite: bool = False, grains=None, geometry=None, projections=None) -> None:
+        """Write the result to HDF5 (refuses to replace an existing file unless overwrite).
 
+        With ``grains``, ``geometry`` and ``projections`` the inputs are stored too (group
+        ``/inputs``), so that the correlation can be re-run or checked from the file alone
+        (:meth:`load_inputs`)."""
         import h5py
 
-        if os.path.exists(path) and not overwrite:
-            raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
+        from ..io.hdf5 import _check_target, geometry_to_group, grains_to_group
+
+        given = [x is not None for x in (grains, geometry, projections)]
+        if any(given) and not all(given):
+            raise ValueError("store all three inputs (grains, geometry, projections) or none")
+        _check_target(path, overwrite)
         with h5py.File(path, "w") as f:
             for name in ("q", "covariance", "fisher"):
                 f.create_dataset(name, data=getattr(self, name))
             f.create_dataset("cost", data=np.asarray(self.cost))
+            f.create_dataset("damping", data=np.asarray(self.damping, dtype=np.float64))
             f.create_dataset("status", data=np.array(self.status, dtype=h5py.string_dtype()))
             for name in ("a", "b", "iterations", "sigma", "message", "seconds"):
                 f.attrs[name] = getattr(self, name)
+            f.attrs["timing"] = json.dumps(self.timing)
+            if all(given):
+                g = f.create_group("inputs")
+                grains_to_group(g.create_group("grains"), grains)
+                geometry_to_group(g.create_group("geometry"), geometry)
+                g.create_dataset("projections", data=np.asarray(projections))
 
     @classmethod
-    def load(cls, path) -> "CorrelationResult":
+    def load(cls, path) -> CorrelationResult:
         import h5py
 
         with h5py.File(path, "r") as f:
@@ -102,7 +116,23 @@ class CorrelationResult:
                        status=[s.decode() if isinstance(s, bytes) else str(s) for s in f["status"][()]],
                        iterations=int(f.attrs["iterations"]), cost=list(f["cost"][()]),
                        covariance=f["covariance"][()], sigma=float(f.attrs["sigma"]), fisher=f["fisher"][()],
-                       message=str(f.attrs["message"]), seconds=float(f.attrs["seconds"]))
+                       message=str(f.attrs["message"]), seconds=float(f.attrs["seconds"]),
+                       timing=json.loads(f.attrs.get("timing", "{}")),
+                       damping=list(f["damping"][()]) if "damping" in f else [])
+
+    @staticmethod
+    def load_inputs(path) -> dict:
+        """The inputs stored by :meth:`save`: ``{"grains", "geometry", "projections"}``."""
+        import h5py
+
+        from ..io.hdf5 import geometry_from_group, grains_from_group
+
+        with h5py.File(path, "r") as f:
+            if "inputs" not in f:
+                raise KeyError(f"{path} holds no inputs (saved without grains, geometry, projections)")
+            g = f["inputs"]
+            return {"grains": grains_from_group(g["grains"]), "geometry": geometry_from_group(g["geometry"]),
+                    "projections": g["projections"][()]}
 
 
 def _scales(grains: GrainSet) -> np.ndarray:

@@ -89,3 +89,23 @@ def load_projections(path) -> dict:
         if "labels" in f:
             out["labels"] = f["labels"][()]
     return out
+
+
+def grains_to_group(group: h5py.Group, grains) -> None:
+    """Store a :class:`grainlab.ddpc.GrainSet`: its voxels, boxes, centres and labels."""
+    group.create_dataset("data", data=grains._data, compression="gzip", compression_opts=4, shuffle=True)
+    for name, value in (("offsets", grains._offsets), ("shapes_zyx", grains._shapes_zyx),
+                        ("first_centres", grains._first), ("centres", grains.centres), ("labels", grains.labels)):
+        group.create_dataset(name, data=value)
+    group.attrs["voxel_size"] = grains.voxel_size
+    if grains.grid_shape is not None:
+        group.attrs["grid_shape"] = np.asarray(grains.grid_shape)
+        group.attrs["grid_origin"] = grains.grid_origin
+
+
+def grains_from_group(group: h5py.Group):
+    from ..ddpc.grains import GrainSet
+
+    return GrainSet(group["data"][()], group["offsets"][()], group["shapes_zyx"][()], group["first_centres"][()],
+                    group["centres"][()], group.attrs["voxel_size"], group["labels"][()],
+                    grid_shape=group.attrs.get("grid_shape"), grid_origin=group.attrs.get("grid_origin"))
