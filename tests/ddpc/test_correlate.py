@@ -245,3 +245,22 @@ def test_inputs_round_trip_and_rerun_reproduces(tmp_path, rng):
     res.save(tmp_path / "bare.h5")
     with pytest.raises(KeyError, match="no inputs"):
         type(res).load_inputs(tmp_path / "bare.h5")
+
+
+@pytest.mark.skipif(not __import__("grainlab").has_openmp(), reason="built without OpenMP")
+def test_result_independent_of_thread_count(rng, threads):
+    """Every kernel the solver calls writes disjoint outputs and reduces in a fixed order, and
+    the CG/LM arithmetic is NumPy on the same arrays: the whole correlation is bitwise equal."""
+    import grainlab
+
+    att, lab = blob_sample(rng, n=4, radius=3.5)
+    gs = GrainSet.from_labels(att, lab, voxel_size=1.0)
+    geo = ConeBeam3D(45.0, 90.0, 1.0, (70, 70), [0.0, 45.0, 90.0, 135.0])
+    p = 1.1 * gs.project(geo, small_motion(rng, gs.n_grains, 3) * 0.5, subrays=2) + 0.05
+    out = []
+    for n in (1, 2, 3):
+        grainlab.set_num_threads(n)
+        out.append(correlate(gs, geo, p, subrays=2))
+    for other in out[1:]:
+        np.testing.assert_array_equal(other.q, out[0].q)
+        assert other.cost == out[0].cost and other.iterations == out[0].iterations
