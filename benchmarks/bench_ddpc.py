@@ -111,6 +111,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="timed runs of each kernel")
     ap.add_argument("--solve-all-threads", action="store_true",
                     help="run the solver at every --threads count (default: the first only; kernels at all)")
+    ap.add_argument("--no-kernels", action="store_true", help="skip the kernel timings (large samples)")
     ap.add_argument("--scipy", action="store_true", help="also run scipy.optimize.least_squares")
     ap.add_argument("--scipy-budget", type=float, default=1800.0, help="wall-clock seconds per SciPy run")
     ap.add_argument("--max-iterations", type=int, default=100)
@@ -133,7 +134,7 @@ def main() -> None:
               "grain_voxels_MiB": gs._data.nbytes / 2**20, "detector": list(geo.detector_shape), "angles": 4,
               "pixels": int(p.size), "subrays": sub, "build_seconds": t_build}
 
-    for nt in threads:               # kernel timings at every thread count
+    for nt in ([] if args.no_kernels else threads):   # kernel timings at every thread count
         grainlab.set_num_threads(nt)
         jac = gs.block_jacobian(geo, q0, subrays=sub)
         t_proj, _ = median_time(lambda: gs.project(geo, q0, subrays=sub), args.repeat)

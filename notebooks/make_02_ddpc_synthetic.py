@@ -324,9 +324,9 @@ for n_proj in (2, 4, 6):
 print("thesis Table 2.2: 2 -> 26.6, 4 -> 2.6, 6 -> 3.26e-13")
 """),
     md(r"""
-With two projections the large motions are out of reach from $\mathbf q_0 = 0$ (as in the thesis);
-with the displacement field used here, four projections already suffice, where the thesis's
-assembly (with rotations up to $\pm 30°$) still needed six.
+The thesis's trend is reproduced: from $\mathbf q_0 = 0$ the large motions are out of reach with
+two and with four projections, and six projections find them to round-off (thesis: relative
+errors 26.6, 2.6 and $3.3\times10^{-13}$).
 
 ## 4 · Noise: Monte Carlo against Fisher (sec. 3.2)
 

@@ -76,8 +76,11 @@ def monte_carlo(grains: GrainSet, geometry, q_true, sigma: float, n_realisations
 
     Projections of the grains at ``q_true`` (the projection model itself, so that the only
     error is the noise) get ``n_realisations`` independent noise draws of standard deviation
-    ``sigma``; each is correlated from ``q_true`` with gray levels fixed (other options go to
-    :func:`correlate`).  The prediction uses the analytic Jacobian, or with
+    ``sigma``; each is correlated from ``q_true`` with gray levels fixed and the analytic
+    Jacobian -- started at the truth the solve stays within a fraction of a voxel, where the
+    exact local derivative is the right one (measured on notebook 02's grain: variance ratios
+    1.13 / 0.93 / 1.27 and 200 of 200 converged, against 1.17 / 0.91 / 1.68 and 106 of 200 with
+    the adaptive secant) -- other options go to :func:`correlate`.  The prediction uses the analytic Jacobian, or with
     ``fisher_secant_step`` the thesis's finite differences of that step (3.12) -- the choice for
     views along the voxel grid (0 and 90 degrees), where the chord model is a staircase in
     sub-voxel motions and only a secant over the staircase sees its slope.  A singular M_i
@@ -92,7 +95,7 @@ def monte_carlo(grains: GrainSet, geometry, q_true, sigma: float, n_realisations
         raise ValueError("n_realisations must be an integer >= 2")
     clean = grains.project(geometry, q_true, subrays=subrays)
     seeds = np.random.SeedSequence(seed).spawn(int(n_realisations))
-    options = {"gray_affine": False, "subrays": subrays, "sigma": sigma}
+    options = {"gray_affine": False, "subrays": subrays, "sigma": sigma, "jacobian": "analytic"}
     options.update(correlate_options)
 
     def one(ss):
