@@ -6,13 +6,17 @@ over the motions q of all grains and, optionally, the affine gray-level pair (a,
 
 * Unknowns are scaled so that every one is in length units: rotations enter as w * d with d
   the grain size (longest bounding-box side), Fig. 2.12.
-* The Jacobian is the analytic one of :meth:`GrainSet.jacobian` (block-sparse, (2.34)) or the
-  thesis's pixel-level finite differences.
-* Each step solves (N + lambda diag N) delta = -A^T r with N = A^T A assembled sparse
-  (grains couple only through overlapping footprints; a and b add two dense columns) and
-  factorised by SuperLU.  Memory grows linearly with the number of grains.
-* Damping follows Nielsen's update (gain ratio rho); stopping on the step (length units and
-  degrees) or the relative decrease of F.
+* The Jacobian (block-sparse, (2.34), kept per grain on its footprint: :class:`BlockJacobian`)
+  is by default an adaptive pixel-level secant -- central differences whose step follows the
+  solver, then the analytic derivative near the solution -- or the analytic one, or the
+  thesis's fixed-step finite differences; all in C++ (``tomo/grain_jacobian.hpp``).
+* Each step solves (N + Lambda diag N) delta = -A^T r, N = A^T A, by matrix-free
+  block-preconditioned CG (or SuperLU on the assembled N), see :mod:`.normal_equations`.
+  Memory grows linearly with the number of grains.
+* Damping follows Nielsen's update (gain ratio rho), one lambda per grain: a failed step is
+  rescued by holding back the grains whose footprint got worse than their linear model
+  promised.  Stopping on the step (length units and degrees), the relative decrease of F, the
+  round-off level of F, or -- with a known sigma -- the noise floor.
 
 After convergence each grain gets a status and the predicted covariance sigma^2 M_i^-1
 (3.10b) with M_i = J_i^T J_i its 6 x 6 (2D: 3 x 3) Fisher block (3.9a), (3.13).
