@@ -149,18 +149,12 @@ def _scales(grains: GrainSet) -> np.ndarray:
     return s.ravel()
 
 
-def _below_noise(ne: NormalEquations, last_step, scale, sigma: float) -> bool:
+def _below_noise(ne: NormalEquations, active, last_step, scale, sigma: float) -> bool:
     """A nearly undamped step that moved every unknown by less than 1 % of its statistical
     uncertainty sigma sqrt(diag M_i^-1) (3.10b), (3.13): further iterations would only chase
     the noise (adding at most 1e-4 to the error variance)."""
-    nd = ne.nd
-    std = np.full(last_step.shape, np.inf)
-    s = scale.reshape(-1, nd)
-    for i, block in enumerate(ne.blocks):
-        ev = np.linalg.eigvalsh(block)
-        if ev.max() > 0 and ev.min() > 1e-12 * ev.max():
-            std[i] = float(sigma) * np.sqrt(np.diag(np.linalg.inv(block))) * s[i]   # back to q units
-    return bool(np.all(last_step < 0.01 * std))
+    std = ne.standard_deviations(sigma, active) * scale        # back to q units
+    return bool(np.all(last_step.ravel() < 0.01 * std))
 
 
 def _stall_or_floor(ne: NormalEquations, active, sigma: float | None, cg_tolerance: float) -> str:
@@ -178,17 +172,8 @@ def _stall_or_floor(ne: NormalEquations, active, sigma: float | None, cg_toleran
     if sigma is None:
         return stalled
     step = ne.solve(1e-12, active, tolerance=cg_tolerance)
-    nd = ne.nd
-    act_q = active[:ne.n_q].reshape(-1, nd)
-    step_q = step[:ne.n_q].reshape(-1, nd)
-    for i in range(act_q.shape[0]):
-        sel = np.flatnonzero(act_q[i])
-        if sel.size == 0:
-            continue
-        block = ne.blocks[i][np.ix_(sel, sel)]
-        std = float(sigma) * np.sqrt(np.clip(np.diag(np.linalg.inv(block)), 0, None))
-        if np.any(np.abs(step_q[i, sel]) > 0.1 * std):
-            return stalled
+    if np.any(np.abs(step[:ne.n_q]) > 0.1 * ne.standard_deviations(sigma, active)):
+        return stalled
     return "at the noise floor"
 
 
@@ -271,15 +256,15 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     lam = np.full(n_g + (1 if gray_affine else 0), 1e-3)
     nu = np.full_like(lam, 2.0)
 
-    def _trial(delta):
-        """(dq, q, r, F, gain ratio, a, b) after the step delta."""
+    def _trial(delta, predicted_):
+        """(dq, q, r, F, gain ratio, a, b) after the step delta whose predicted decrease of F
+        is predicted_."""
         dq_ = (delta[:n_q] * scale).reshape(q.shape)
         a_, b_ = (a + delta[n_q], b + delta[n_q + 1]) if gray_affine else (a, b)
         t0_ = time.perf_counter()
         r_ = residual(q + dq_, a_, b_)
         timing["projection"] += time.perf_counter() - t0_
         f_ = float(r_ @ r_)
-        predicted_ = ne.model_decrease(delta)
         rho_ = (cost[-1] - f_) / predicted_ if predicted_ > 0 else -1.0
         return dq_, q + dq_, r_, f_, rho_, a_, b_
     message = "maximum number of iterations reached"
@@ -319,9 +304,9 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         while True:
             t0 = time.perf_counter()
             delta = ne.solve(lam, active, tolerance=cg_tolerance)
-            r_pred = ne.predicted_residual(delta)
+            r_pred, predicted = ne.linear_model(delta)
             timing["linear_solve"] += time.perf_counter() - t0
-            trial = _trial(delta)
+            trial = _trial(delta, predicted)
             rho = trial[4]
             if rho <= 0:
                 # Rescue before damping everyone: the grains whose own footprint got worse than
@@ -333,7 +318,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
                 if bad.any() and not bad.all():
                     kept = delta.copy()
                     kept[:n_q].reshape(-1, nd)[bad] = 0.0
-                    retry = _trial(kept)
+                    retry = _trial(kept, ne.model_decrease(kept))
                     if retry[4] > 0:
                         trial, rho, held = retry, retry[4], bad
                         lam[:n_g][bad] = np.minimum(lam[:n_g][bad] * nu[:n_g][bad], _LAMBDA_MAX)
@@ -381,7 +366,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         # Gauss-Newton model fails, lambda grows and the steps shrink without F being stationary.
         damped = lam.max() > 1.0
         if sigma is not None and (
-                (not damped and _below_noise(ne, last_step, scale, sigma))
+                (not damped and _below_noise(ne, active, last_step, scale, sigma))
                 or (len(cost) > 5 and cost[-6] - cost[-1] < 1e-3 * float(sigma) ** 2 * n_unknowns)):
             # What is left to move is noise: a nearly undamped step below 1 % of every
             # uncertainty, or -- where kinks keep lambda high near a noisy minimum -- five
@@ -406,16 +391,16 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     # derivative of the model at the estimate (the secant's smoothing would understate the
     # information: measured on a 64-grain pack at SNR 50, mean (dq / predicted std)^2 = 0.88
     # with the analytic blocks, 0.28 with one-voxel secant blocks); the thesis's fixed-step
-    # differences when those were asked for
-    if jacobian == "finite-difference":
-        jq = jac(q) if jq is None else jq
-    else:
+    # differences when those were asked for.  A Jacobian still held is the one at q.
+    if adaptive and (jq is None or np.any(steps > 0)):
         jq = grains.block_jacobian(geometry, q, subrays=subrays)
+    elif jq is None:
+        jq = jac(q)
     sig = float(sigma) if sigma is not None else float(np.sqrt(cost[-1] / max(y.size - n_unknowns, 1)))
     fisher = jq.gram_blocks()
     cov = np.full((grains.n_grains, nd, nd), np.nan)
     status = []
-    fp = grains.footprints(geometry, q)
+    fp = jq.footprints                  # the Jacobian at q carries the footprints at q
     in_view = np.any((fp[..., 1] > fp[..., 0]) & (fp[..., 3] > fp[..., 2]), axis=1)
     s_all = _scales(grains).reshape(-1, nd)
     for i in range(grains.n_grains):

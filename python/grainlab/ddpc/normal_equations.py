@@ -79,14 +79,16 @@ class NormalEquations:
         out = self.scale * self.jac.rmatvec(u)
         return out if self.gray is None else np.concatenate([out, self.gray.T @ u])
 
+    def linear_model(self, delta) -> tuple[np.ndarray, float]:
+        """What the linear model predicts for the step (one product A delta): the residual
+        r + A delta and the decrease of F = |r|^2, -2 g.delta - |A delta|^2 (written without
+        the cancellation of |r|^2 - |r + A delta|^2)."""
+        ad = self.apply_a(delta)
+        return self.r + ad, float(-2.0 * (self.g @ delta) - ad @ ad)
+
     def model_decrease(self, delta) -> float:
         """Decrease of F = |r|^2 predicted by the linear model: -2 g.delta - |A delta|^2."""
-        ad = self.apply_a(delta)
-        return float(-2.0 * (self.g @ delta) - ad @ ad)
-
-    def predicted_residual(self, delta) -> np.ndarray:
-        """r + A delta, the residual the linear model predicts after the step."""
-        return self.r + self.apply_a(delta)
+        return self.linear_model(delta)[1]
 
     def _damping(self, lam) -> np.ndarray:
         """lambda per unknown from a scalar, or from one value per grain (+ one for the gray
@@ -99,6 +101,19 @@ class NormalEquations:
             raise ValueError("lambda must be a scalar or one value per grain (+1 for the gray levels)")
         out = np.repeat(lam[:n_g], self.nd)
         return out if not self.m else np.concatenate([out, np.full(self.m, lam[n_g])])
+
+    def standard_deviations(self, sigma: float, active) -> np.ndarray:
+        """sigma sqrt(diag M_i^-1) per grain unknown (3.10b), (3.13), in the scaled variables,
+        from each grain's block restricted to its active unknowns; inf where inactive."""
+        nd = self.nd
+        act_q = active[:self.n_q].reshape(-1, nd)
+        std = np.full(act_q.shape, np.inf)
+        for i, block in enumerate(self.blocks):
+            sel = np.flatnonzero(act_q[i])
+            if sel.size:
+                sub = block[np.ix_(sel, sel)]
+                std[i, sel] = float(sigma) * np.sqrt(np.clip(np.diag(np.linalg.inv(sub)), 0, None))
+        return std.ravel()
 
     # -- solves ------------------------------------------------------------------------------
     def solve(self, lam, active, tolerance: float = 1e-10, max_iterations: int = 1000) -> np.ndarray:
