@@ -72,27 +72,27 @@ class GrainSet:
         if ids.size == 0:
             raise ValueError("labels contain no grain (every voxel is background 0)")
         slices = ndimage.find_objects(lab)
-        d = mu.ndim
-        chunks, shapes, firsts, centres = [], [], [], []
-        h, o = grid.voxel_size, grid.origin
+        subs, origins = [], []
         for lid in ids:
             sl = slices[int(lid) - 1]
-            sub_lab = lab[sl] == lid
-            sub = np.where(sub_lab, mu[sl], 0).astype(mu.dtype)
-            weight = sub.sum(dtype=np.float64)
-            if not weight > 0:
+            sub = np.where(lab[sl] == lid, mu[sl], 0).astype(mu.dtype)
+            if not sub.sum(dtype=np.float64) > 0:
                 raise ValueError(f"grain with label {lid} has no positive attenuation (empty grain)")
-            start_zyx = np.array([s.start for s in sl])
-            start_xyz = start_zyx[::-1]
-            com_zyx = np.array(ndimage.center_of_mass(sub.astype(np.float64)))
-            centres.append(o + (start_xyz + com_zyx[::-1]) * h)
-            firsts.append(o + start_xyz * h)
-            shapes.append(sub.shape)
-            chunks.append(sub.ravel())
-        offsets = np.concatenate([[0], np.cumsum([c.size for c in chunks])])
-        data = np.ascontiguousarray(np.concatenate(chunks))
-        return cls(data, offsets, np.array(shapes).reshape(-1, d), np.array(firsts), np.array(centres),
-                   h, ids, grid_shape=mu.shape, grid_origin=o)
+            subs.append(sub)
+            origins.append(grid.origin + np.array([s.start for s in sl])[::-1] * grid.voxel_size)
+        return cls._packed(subs, origins, grid.voxel_size, ids, grid_shape=mu.shape, grid_origin=grid.origin)
+
+    @classmethod
+    def _packed(cls, subs, origins, h, labels, grid_shape=None, grid_origin=None) -> GrainSet:
+        """A GrainSet from per-grain boxes ``subs`` ([z, y, x] arrays, zero outside the grain)
+        whose voxel 0 is centred at ``origins``: concatenated voxels, boxes and attenuation-
+        weighted centres of mass."""
+        centres = [o + np.array(ndimage.center_of_mass(sub.astype(np.float64)))[::-1] * h
+                   for sub, o in zip(subs, origins)]
+        offsets = np.concatenate([[0], np.cumsum([sub.size for sub in subs])])
+        data = np.ascontiguousarray(np.concatenate([sub.ravel() for sub in subs]))
+        return cls(data, offsets, np.array([sub.shape for sub in subs]).reshape(len(subs), -1), np.array(origins),
+                   np.array(centres), h, labels, grid_shape=grid_shape, grid_origin=grid_origin)
 
     @classmethod
     def from_volumes(cls, volumes) -> GrainSet:
@@ -114,7 +114,7 @@ class GrainSet:
         d = volumes[0].ndim
         dtype = volumes[0].data.dtype
         o0 = volumes[0].origin
-        chunks, shapes, firsts, centres = [], [], [], []
+        subs, origins = [], []
         for k, v in enumerate(volumes):
             if v.ndim != d or v.data.dtype != dtype or not np.allclose(v.voxel_size, h, rtol=1e-12, atol=0):
                 raise ValueError(f"grain {k} differs from grain 0 in dimension, dtype or voxel size")
@@ -128,16 +128,9 @@ class GrainSet:
                 raise ValueError(f"grain {k} has no positive attenuation (empty grain)")
             lo = np.array([a.min() for a in nz])
             hi = np.array([a.max() + 1 for a in nz])
-            sub = np.ascontiguousarray(v.data[tuple(slice(a, b) for a, b in zip(lo, hi))])
-            start_xyz = lo[::-1]
-            com_zyx = np.array(ndimage.center_of_mass(sub.astype(np.float64)))
-            centres.append(v.origin + (start_xyz + com_zyx[::-1]) * h)
-            firsts.append(v.origin + start_xyz * h)
-            shapes.append(sub.shape)
-            chunks.append(sub.ravel())
-        offsets = np.concatenate([[0], np.cumsum([c.size for c in chunks])])
-        return cls(np.concatenate(chunks), offsets, np.array(shapes).reshape(-1, d), np.array(firsts),
-                   np.array(centres), h, np.arange(1, len(volumes) + 1))
+            subs.append(np.ascontiguousarray(v.data[tuple(slice(a, b) for a, b in zip(lo, hi))]))
+            origins.append(v.origin + lo[::-1] * h)
+        return cls._packed(subs, origins, h, np.arange(1, len(volumes) + 1))
 
     # -- properties ----------------------------------------------------------------------
     @property
