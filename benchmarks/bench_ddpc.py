@@ -36,34 +36,15 @@ from scipy.optimize import least_squares
 
 import grainlab
 from grainlab.ddpc import GrainSet, correlate
-from grainlab.tomo import ConeBeam3D, Volume
-from grainlab.tomo.phantoms import random_star_grain, star_grain_volume
+from grainlab.tomo import ConeBeam3D
+from grainlab.tomo.samples import star_lattice
 
 from common import emit, median_time  # noqa: E402  (run as a script from benchmarks/)
 
 
-def lattice_sample(per_side: int, rng, radius=(9.0, 11.0), spacing: int | None = None, dtype=np.float32,
-                   lobes: int = 4, amplitude: float = 0.22, gradient: float = 0.3):
-    """per_side^3 irregular star-shaped grains (``phantoms.random_star_grain``: mean radius in
-    ``radius``, ``lobes`` lumps of up to +-``amplitude``, an internal attenuation gradient, random orientation,
-    partial-volume edges) on a jittered cubic lattice (centre spacing ``spacing``, default
-    2 max radius * 1.2 + 2), as a GrainSet; returns (grains, side length of the sample box)."""
-    lo, hi = radius
-    reach = hi * (1 + lobes * amplitude * 0.5)     # lobes rarely all add up; boxes are cropped
-    spacing = int(spacing or np.ceil(2 * hi * 1.2 + 2))
-    half = int(np.ceil(min(reach, spacing / 2))) + 2
-    size = per_side * spacing
-    volumes = []
-    for i in range(per_side):
-        for j in range(per_side):
-            for m in range(per_side):
-                centre = (np.array([i, j, m]) + 0.5) * spacing - size / 2 + rng.uniform(-1, 1, 3)
-                corner = np.floor(centre) - half + 0.5                  # voxel centres at k + 0.5
-                grain = random_star_grain(rng, centre - (corner + half - 0.5), rng.uniform(lo, hi), lobes=lobes,
-                                          amplitude=amplitude, gradient=gradient)
-                g = star_grain_volume((2 * half,) * 3, 1.0, grain, supersample=2, origin=(-half + 0.5,) * 3,
-                                      dtype=dtype)
-                volumes.append(Volume(g, 1.0, corner))
+def lattice_sample(per_side: int, rng, radius=(9.0, 11.0), **options):
+    """:func:`grainlab.tomo.samples.star_lattice` as a GrainSet; returns (grains, box side)."""
+    volumes, size = star_lattice(per_side, rng, radius, **options)
     return GrainSet.from_volumes(volumes), size
 
 

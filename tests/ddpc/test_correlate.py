@@ -121,20 +121,10 @@ def test_result_round_trips_through_hdf5(tmp_path):
 def star_pack(rng, per_side=2, dtype=np.float64):
     """Irregular star-shaped grains (radius 7-8 vox, +-22 % lobes, 30 % internal gradient) on a
     jittered lattice, each voxelised in its own box."""
-    from grainlab.tomo import Volume
-    from grainlab.tomo.phantoms import random_star_grain, star_grain_volume
+    from grainlab.tomo.samples import star_lattice
 
-    half, spacing = 12, 22
-    size = per_side * spacing
-    vols = []
-    for idx in np.ndindex(per_side, per_side, per_side):
-        centre = (np.array(idx) + 0.5) * spacing - size / 2 + rng.uniform(-1, 1, 3)
-        corner = np.floor(centre) - half + 0.5
-        grain = random_star_grain(rng, centre - (corner + half - 0.5), rng.uniform(7, 8), lobes=4, amplitude=0.22,
-                                  gradient=0.3)
-        g = star_grain_volume((2 * half,) * 3, 1.0, grain, supersample=2, origin=(-half + 0.5,) * 3, dtype=dtype)
-        vols.append(Volume(g, 1.0, corner))
-    return GrainSet.from_volumes(vols), size
+    volumes, size = star_lattice(per_side, rng, (7.0, 8.0), spacing=22, half=12, dtype=dtype)
+    return GrainSet.from_volumes(volumes), size
 
 
 def test_3d_star_grains_near_parallel_cone_from_rest():

@@ -3,6 +3,7 @@
 :func:`syringe_sample` is a small-scale stand-in for the sec. 2.8 experiment: limestone-like
 ellipsoidal grains (random semi-axes, orientations, slightly textured attenuation) placed
 without overlap in a cylindrical container about e_y.  Deterministic for a given seed.
+:func:`star_lattice` is a dense pack of irregular grains for D-DPC at scale (benchmarks, tests).
 """
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from .phantoms import ellipsoid_volume
 from .volume import Volume
 
-__all__ = ["syringe_sample"]
+__all__ = ["star_lattice", "syringe_sample"]
 
 
 def syringe_sample(n_grains: int = 15, size: int = 64, seed: int = 0, supersample: int = 2,
@@ -50,3 +51,37 @@ def syringe_sample(n_grains: int = 15, size: int = 64, seed: int = 0, supersampl
         labels[g > 0.5 * mu] = len(placed)
         vol += g
     return Volume(vol.astype(dtype), 1.0), labels
+
+
+def star_lattice(per_side: int, rng, radius=(9.0, 11.0), spacing: int | None = None, half: int | None = None,
+                 lobes: int = 4, amplitude: float = 0.22, gradient: float = 0.3, supersample: int = 2,
+                 dtype=np.float32) -> tuple[list, int]:
+    """A dense pack of ``per_side^3`` irregular grains for D-DPC at scale, voxelised grain by
+    grain so that 10^4 grains never need the whole volume.
+
+    Grains are :func:`~grainlab.tomo.phantoms.random_star_grain` (mean radius uniform in
+    ``radius``, ``lobes`` lumps of up to +-``amplitude``, an internal attenuation gradient) on a
+    cubic lattice of centre spacing ``spacing`` (default 2.4 max radius + 2) jittered by +-1
+    voxel, centred on O, unit voxels.  Each grain is discretised (``supersample``) on its own
+    box of ``2 half`` voxels (default: max radius + 2, at most half a spacing + 2) on the common
+    grid of voxel centres k + 1/2.  Returns (one :class:`Volume` per grain, for
+    ``GrainSet.from_volumes``; side length of the sample box).
+    """
+    from .phantoms import random_star_grain, star_grain_volume
+
+    lo, hi = radius
+    spacing = int(spacing or np.ceil(2 * hi * 1.2 + 2))
+    if half is None:
+        reach = hi * (1 + lobes * amplitude * 0.5)     # lobes rarely all add up; boxes are cropped
+        half = int(np.ceil(min(reach, spacing / 2))) + 2
+    size = per_side * spacing
+    volumes = []
+    for idx in np.ndindex(per_side, per_side, per_side):
+        centre = (np.array(idx) + 0.5) * spacing - size / 2 + rng.uniform(-1, 1, 3)
+        corner = np.floor(centre) - half + 0.5                      # voxel centres at k + 0.5
+        grain = random_star_grain(rng, centre - (corner + half - 0.5), rng.uniform(lo, hi), lobes=lobes,
+                                  amplitude=amplitude, gradient=gradient)
+        g = star_grain_volume((2 * half,) * 3, 1.0, grain, supersample=supersample, origin=(-half + 0.5,) * 3,
+                              dtype=dtype)
+        volumes.append(Volume(g, 1.0, corner))
+    return volumes, size
