@@ -31,6 +31,7 @@ message(STATUS "grainlab: Eigen ${Eigen3_VERSION} from ${Eigen3_DIR}")
 pybind11_add_module(_core
   cpp/bindings/module.cpp
   cpp/bindings/bind_tomo.cpp
+  cpp/bindings/bind_dem.cpp
 )
 target_include_directories(_core PRIVATE cpp/include)
 target_link_libraries(_core PRIVATE Eigen3::Eigen)

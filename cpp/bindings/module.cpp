@@ -1,4 +1,4 @@
-// grainlab._core: one extension, one submodule per domain (tomo now; dem later).
+// grainlab._core: one extension, one submodule per domain (tomo, dem).
 #include <pybind11/pybind11.h>
 
 #include "grainlab/common/parallel.hpp"
@@ -6,6 +6,7 @@
 namespace py = pybind11;
 
 void bind_tomo(py::module_& m);
+void bind_dem(py::module_& m);
 
 PYBIND11_MODULE(_core, m) {
   m.doc() = "grainlab compute core (C++/OpenMP)";
@@ -17,4 +18,6 @@ PYBIND11_MODULE(_core, m) {
   }, py::arg("n"), "Set the number of OpenMP threads used by the kernels.");
   auto tomo = m.def_submodule("tomo", "Ray tracing: forward projection, adjoint, grain projection.");
   bind_tomo(tomo);
+  auto dem = m.def_submodule("dem", "Discrete elements: Hertz-Mindlin spheres in a periodic cell.");
+  bind_dem(dem);
 }

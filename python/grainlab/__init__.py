@@ -3,6 +3,7 @@
 * :mod:`grainlab.tomo` -- geometries, volumes, the forward projector and its adjoint,
   analytic phantoms (thesis ch. 2-3).
 * :mod:`grainlab.ddpc` -- grains and their Lagrangian projection (D-DPC, thesis ch. 2).
+* :mod:`grainlab.dem` -- Hertz-Mindlin spheres in a periodic cell (DEM, thesis ch. 4).
 """
 from importlib.metadata import PackageNotFoundError, version as _version
 
@@ -31,6 +32,6 @@ def set_num_threads(n: int) -> None:
     _core.set_num_threads(int(n))
 
 
-from . import tomo, ddpc  # noqa: E402  (the subpackages use the helpers above)
+from . import tomo, ddpc, dem  # noqa: E402  (the subpackages use the helpers above)
 
-__all__ = ["tomo", "ddpc", "has_openmp", "get_num_threads", "set_num_threads", "__version__"]
+__all__ = ["tomo", "ddpc", "dem", "has_openmp", "get_num_threads", "set_num_threads", "__version__"]

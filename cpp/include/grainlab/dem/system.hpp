@@ -1,0 +1,251 @@
+// The DEM system: grain state in a periodic cell, the contact loop, the integrator and the
+// cell control (thesis sec. 4.2).
+//
+// Time integration is velocity Verlet (as LAMMPS's fix nve/sphere): half kick, drift, forces
+// at the new positions with the half-step velocities, half kick.  Translations integrate the
+// fluctuating velocity v' (cell.hpp); the affine part enters the contacts through
+// eps_dot o r_ij in the relative velocity.
+//
+// Determinism (results independent of the thread count, bit for bit):
+//  * the contact loop writes each pair's force into its own slot, and grains gather their
+//    pairs in list order (first as i, then as j), so no atomics and no order changes;
+//  * sums over pairs (stress, energy, stiffness) are taken per fixed block of pairs and the
+//    blocks added in order, so the partition does not depend on the team size.
+#pragma once
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <vector>
+
+#include "grainlab/common/parallel.hpp"
+#include "grainlab/dem/cell.hpp"
+#include "grainlab/dem/contact_law.hpp"
+#include "grainlab/dem/neighbours.hpp"
+
+namespace grainlab::dem {
+
+// How each cell length moves.  Strain rates follow the thesis's sign: eps_dot = -Ldot/L > 0
+// compresses.
+enum class AxisControl : int { fixed = 0, strain_rate = 1, stress = 2 };
+
+struct CellControl {
+  std::array<AxisControl, 3> mode{AxisControl::fixed, AxisControl::fixed, AxisControl::fixed};
+  Vec3 strain_rate = Vec3::Zero();     // for strain_rate axes
+  Vec3 target_stress = Vec3::Zero();   // sigma_aa targets for stress axes (compression > 0)
+  double cell_mass = 1.0;              // M in M d2L/dt2 = A (sigma - target) - c dL/dt
+  double cell_damping_ratio = 1.0;     // c = 2 zeta_c sqrt(M k_cell), k_cell from the contacts
+  double max_strain_rate = kInf;       // |Ldot/L| cap (from a requested inertial number)
+};
+
+// Sums over pairs and grains at the last force evaluation.
+struct Measures {
+  Mat3 contact_stress = Mat3::Zero();  // (1/V) sum F_ij r_ij^T   (4.6), compression > 0
+  Mat3 kinetic_stress = Mat3::Zero();  // (1/V) sum m v' v'^T
+  Vec3 voigt_modulus = Vec3::Zero();   // (1/V) sum (K_N n_a^4 + K_T n_a^2 (1 - n_a^2)) |r|^2
+  double elastic_energy = 0.0;
+  double max_kn_over_mass = 0.0;       // max K_N / m_ij over contacts (time step)
+  double max_overlap_fraction = 0.0;   // max h / (2 min(R_i, R_j)): a blow-up shows here first
+  index_t contacts = 0;
+  index_t sliding = 0;
+};
+
+template <class Law>
+class System {
+ public:
+  // State (public: the bindings copy it in and out; kernels below keep it consistent).
+  std::vector<Vec3> s, v, w, force, torque;   // reduced positions, v', spin, force, torque
+  std::vector<double> radius, mass, inertia;
+  PeriodicCell cell;
+  NeighbourList list;
+  std::vector<PairHistory> history;           // one per listed pair
+  Law law;
+  CellControl control;
+  Measures measures;
+  double skin = 0.0;
+  double time = 0.0;
+  index_t steps = 0;
+
+  // Per pair, the force on j and the two torques of the last evaluation.
+  std::vector<PairForce> pair_force;
+
+  index_t size() const { return static_cast<index_t>(s.size()); }
+
+  void rebuild() { list.build(s, radius, cell, skin, history); }
+
+  // Forces at the current positions (and half-step velocities); fills `measures`.
+  void compute_forces(double dt) {
+    if (list.needs_rebuild(s, cell)) rebuild();
+    const index_t n = size();
+    const index_t n_pairs = list.size();
+    pair_force.resize(n_pairs);
+    const Vec3 eps_dot = cell.strain_rate();
+
+    constexpr index_t block = 2048;
+    const index_t n_blocks = (n_pairs + block - 1) / block;
+    std::vector<Measures> partial(n_blocks);
+#pragma omp parallel for schedule(static)
+    for (index_t bk = 0; bk < n_blocks; ++bk) {
+      Measures acc;
+      const index_t p_end = std::min(n_pairs, (bk + 1) * block);
+      for (index_t p = bk * block; p < p_end; ++p) {
+        const index_t i = list.first[p], j = list.second[p];
+        const Vec3 r = cell.branch(s[i], s[j]);
+        const double dist = r.norm();
+        const double overlap = radius[i] + radius[j] - dist;
+        PairHistory& hist = history[p];
+        if (overlap <= 0.0) {
+          hist = PairHistory{};
+          pair_force[p] = PairForce{};
+          continue;
+        }
+        PairKinematics c;
+        c.n = r / dist;
+        c.overlap = overlap;
+        c.ri = radius[i];
+        c.rj = radius[j];
+        c.mass = mass[i] * mass[j] / (mass[i] + mass[j]);
+        c.dv = v[j] - v[i] + eps_dot.cwiseProduct(r);
+        c.wi = w[i];
+        c.wj = w[j];
+        c.dt = dt;
+        const PairForce f = law.evaluate(c, hist);
+        pair_force[p] = f;
+        acc.contact_stress += f.force * r.transpose();
+        const Vec3 n2 = c.n.cwiseProduct(c.n);
+        acc.voigt_modulus += (f.kn * n2.cwiseProduct(n2) + f.kt * n2.cwiseProduct(Vec3::Ones() - n2)) * (dist * dist);
+        acc.elastic_energy += f.elastic_energy;
+        acc.max_kn_over_mass = std::max(acc.max_kn_over_mass, f.kn / c.mass);
+        acc.max_overlap_fraction = std::max(acc.max_overlap_fraction, 0.5 * overlap / std::min(c.ri, c.rj));
+        ++acc.contacts;
+        acc.sliding += f.sliding ? 1 : 0;
+      }
+      partial[bk] = acc;
+    }
+    Measures total;
+    for (const Measures& acc : partial) {
+      total.contact_stress += acc.contact_stress;
+      total.voigt_modulus += acc.voigt_modulus;
+      total.elastic_energy += acc.elastic_energy;
+      total.max_kn_over_mass = std::max(total.max_kn_over_mass, acc.max_kn_over_mass);
+      total.max_overlap_fraction = std::max(total.max_overlap_fraction, acc.max_overlap_fraction);
+      total.contacts += acc.contacts;
+      total.sliding += acc.sliding;
+    }
+    const double volume = cell.volume();
+    total.contact_stress /= volume;
+    total.voigt_modulus /= volume;
+    measures = total;
+
+#pragma omp parallel for schedule(static)
+    for (index_t i = 0; i < n; ++i) {
+      Vec3 f = Vec3::Zero(), t = Vec3::Zero();
+      for (index_t p = list.first_offset[i]; p < list.first_offset[i + 1]; ++p) {
+        f -= pair_force[p].force;
+        t += pair_force[p].torque_i;
+      }
+      for (index_t q = list.second_offset[i]; q < list.second_offset[i + 1]; ++q) {
+        const index_t p = list.second_pairs[q];
+        f += pair_force[p].force;
+        t += pair_force[p].torque_j;
+      }
+      force[i] = f;
+      torque[i] = t;
+    }
+  }
+
+  void update_kinetic_stress() {
+    const index_t n = size();
+    constexpr index_t block = 4096;
+    const index_t n_blocks = (n + block - 1) / block;
+    std::vector<Mat3> partial(n_blocks, Mat3::Zero());
+#pragma omp parallel for schedule(static)
+    for (index_t bk = 0; bk < n_blocks; ++bk) {
+      Mat3 acc = Mat3::Zero();
+      for (index_t i = bk * block; i < std::min(n, (bk + 1) * block); ++i) acc += mass[i] * v[i] * v[i].transpose();
+      partial[bk] = acc;
+    }
+    Mat3 total = Mat3::Zero();
+    for (const Mat3& a : partial) total += a;
+    measures.kinetic_stress = total / cell.volume();
+  }
+
+  Mat3 stress() const { return measures.contact_stress + measures.kinetic_stress; }
+
+  // The cell's velocity for the coming step, from the control of each axis.
+  void advance_cell_rate(double dt) {
+    const Mat3 sigma = stress();
+    for (int a = 0; a < 3; ++a) {
+      switch (control.mode[a]) {
+        case AxisControl::fixed:
+          cell.rate(a) = 0.0;
+          break;
+        case AxisControl::strain_rate:
+          cell.rate(a) = -control.strain_rate(a) * cell.length(a);
+          break;
+        case AxisControl::stress: {
+          const double area = cell.volume() / cell.length(a);
+          const double k_cell = area * measures.voigt_modulus(a) / cell.length(a);
+          const double c = 2.0 * control.cell_damping_ratio * std::sqrt(control.cell_mass * k_cell);
+          const double push = area * (sigma(a, a) - control.target_stress(a));
+          // Semi-implicit in the damping, so a stiff packing cannot make the cell unstable.
+          double rate = (cell.rate(a) + dt * push / control.cell_mass) / (1.0 + dt * c / control.cell_mass);
+          const double cap = control.max_strain_rate * cell.length(a);
+          cell.rate(a) = std::clamp(rate, -cap, cap);
+          break;
+        }
+      }
+    }
+  }
+
+  // n velocity-Verlet steps of size dt.  Returns false (and stops) if the state stopped being
+  // finite; the caller then discards it.
+  bool run(index_t n_steps, double dt) {
+    const index_t n = size();
+    for (index_t step = 0; step < n_steps; ++step) {
+      bool finite = true;
+#pragma omp parallel for schedule(static) reduction(&& : finite)
+      for (index_t i = 0; i < n; ++i) {
+        v[i] += (0.5 * dt / mass[i]) * force[i];
+        w[i] += (0.5 * dt / inertia[i]) * torque[i];
+        finite = finite && v[i].allFinite() && w[i].allFinite();
+      }
+      if (!finite) return false;
+      advance_cell_rate(dt);
+      Vec3 new_length = cell.length + dt * cell.rate;
+      for (int a = 0; a < 3; ++a)
+        if (control.mode[a] == AxisControl::strain_rate)
+          new_length(a) = cell.length(a) * std::exp(-control.strain_rate(a) * dt);  // exact for constant eps_dot
+      const Vec3 mid_length = 0.5 * (cell.length + new_length);
+#pragma omp parallel for schedule(static)
+      for (index_t i = 0; i < n; ++i) {
+        const Vec3 moved = s[i] + dt * v[i].cwiseQuotient(mid_length);
+        s[i] = Vec3(PeriodicCell::wrap(moved(0)), PeriodicCell::wrap(moved(1)), PeriodicCell::wrap(moved(2)));
+      }
+      cell.length = new_length;
+      compute_forces(dt);
+#pragma omp parallel for schedule(static)
+      for (index_t i = 0; i < n; ++i) {
+        v[i] += (0.5 * dt / mass[i]) * force[i];
+        w[i] += (0.5 * dt / inertia[i]) * torque[i];
+      }
+      update_kinetic_stress();
+      time += dt;
+      ++steps;
+      if (!cell.length.allFinite() || !std::isfinite(measures.contact_stress.sum())) return false;
+    }
+    return true;
+  }
+
+  // Kinetic energies of the fluctuating motion: translational, rotational.
+  std::array<double, 2> kinetic_energy() const {
+    double kt = 0.0, kr = 0.0;
+    for (index_t i = 0; i < size(); ++i) {
+      kt += 0.5 * mass[i] * v[i].squaredNorm();
+      kr += 0.5 * inertia[i] * w[i].squaredNorm();
+    }
+    return {kt, kr};
+  }
+};
+
+}  // namespace grainlab::dem

@@ -1,0 +1,68 @@
+"""HDF5 storage of a DEM simulation's full state (exact restart).
+
+Layout (SI units)::
+
+    /grains/reduced_positions, velocities, spins, forces, torques, radii   (N, 3) / (N,)
+    /cell/length, rate                       (3,)
+    /measures/contact_stress, kinetic_stress (3, 3); voigt_modulus (3,)
+    /contacts/i, j, tangential_force, history_normal, tangential_stiffness, reference,
+              reference_length               the Verlet list and its history (attr builds)
+    attrs: format, time, steps, time_step, material (JSON), settings (JSON), control (JSON)
+
+Reduced positions are stored rather than x = L s so that a restart is bit for bit.  Files are
+written to a temporary name and then renamed over the target: an interrupted or failed write
+never damages a checkpoint that is already there.
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import h5py
+import numpy as np
+
+FORMAT = "grainlab.dem.state/1"
+
+__all__ = ["write_state", "read_state", "FORMAT"]
+
+
+def write_state(path, state: dict, overwrite: bool = False) -> None:
+    """Write ``state`` (groups of arrays plus JSON-able attrs) atomically to ``path``."""
+    path = os.fspath(path)
+    if os.path.exists(path) and not overwrite:
+        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
+    tmp = f"{path}.tmp-{os.getpid()}"
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = FORMAT
+            for key, value in state["attrs"].items():
+                f.attrs[key] = json.dumps(value) if isinstance(value, (dict, list)) else value
+            for group_name, arrays in state["groups"].items():
+                g = f.create_group(group_name)
+                for name, value in arrays.items():
+                    if np.ndim(value) == 0 and not isinstance(value, np.ndarray):
+                        g.attrs[name] = value
+                    else:
+                        g.create_dataset(name, data=np.asarray(value))
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def read_state(path) -> dict:
+    """Read a state written by :func:`write_state` (JSON attrs decoded)."""
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("format") != FORMAT:
+            raise ValueError(f"{path} is not a grainlab DEM state (format {f.attrs.get('format')!r})")
+        attrs = {}
+        for key, value in f.attrs.items():
+            if isinstance(value, str) and value[:1] in "{[":
+                value = json.loads(value)
+            attrs[key] = value
+        groups = {}
+        for group_name, g in f.items():
+            arrays = {name: d[()] for name, d in g.items()}
+            arrays.update({name: v for name, v in g.attrs.items()})
+            groups[group_name] = arrays
+    return {"attrs": attrs, "groups": groups}
