@@ -267,6 +267,14 @@ class Simulation:
         branch (i -> j, nearest image, m), sliding."""
         return dict(self._core.pairs(True))
 
+    def set_velocities(self, velocities=None, spins=None):
+        """Replace the fluctuating velocities and/or spins (N, 3), e.g. to drive grains kinematically."""
+        from .packing import _vectors
+        if velocities is not None:
+            self._core.velocities = _vectors("velocities", velocities, self.n)
+        if spins is not None:
+            self._core.spins = _vectors("spins", spins, self.n)
+
     def zero_velocities(self):
         """Remove all kinetic energy (velocities and spins set to zero)."""
         self._core.velocities = np.zeros((self.n, 3))
