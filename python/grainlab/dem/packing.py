@@ -161,34 +161,68 @@ def fcc_packing(cells_per_side: int | tuple[int, int, int], diameter: float, lat
     return Packing(sites * a, np.full(len(sites), 0.5 * diameter), m * a, d1=diameter)
 
 
+def _random_sequential_addition(diameters: np.ndarray, side: float, rng, max_attempts: int = 2000) -> np.ndarray:
+    """Non-overlapping random centres in a periodic cube, one sphere after the other (RSA)."""
+    n = diameters.size
+    nb = max(1, int(side // diameters.max()))
+    width = side / nb
+    bins: dict[tuple[int, int, int], list[int]] = {}
+    centres = np.empty((n, 3))
+    for i in range(n):
+        for _ in range(max_attempts):
+            x = rng.random(3) * side
+            key = tuple((x // width).astype(int) % nb)
+            ok = True
+            for dx in (-1, 0, 1):
+                for dy in (-1, 0, 1):
+                    for dz in (-1, 0, 1):
+                        for j in bins.get(((key[0] + dx) % nb, (key[1] + dy) % nb, (key[2] + dz) % nb), ()):
+                            d = centres[j] - x
+                            d -= side * np.round(d / side)
+                            if d @ d < (0.5 * (diameters[i] + diameters[j])) ** 2:
+                                ok = False
+                                break
+                        if not ok:
+                            break
+                    if not ok:
+                        break
+                if not ok:
+                    break
+            if ok:
+                centres[i] = x
+                bins.setdefault(key, []).append(i)
+                break
+        else:
+            raise RuntimeError(f"random sequential addition could not place grain {i} of {n}")
+    return centres
+
+
 def granular_gas(n: int, solid_fraction: float = 0.45, d1: float = 1e-3, ratio: float = 1.2, seed=0,
-                 material: Material = GLASS, mixing_time: float = 10.0, progress: bool | None = None) -> Packing:
+                 material: Material = GLASS, mixing_time: float = 20.0, progress: bool | None = None) -> Packing:
     """A granular gas: n grains with diameters (4.1), no contact, no kinetic energy (sec. 4.3).
 
-    Built the way a gas forgets its initial order: the grains (diameters shuffled) start on an
-    FCC lattice filling a cubic cell at the requested solid fraction, get random velocities,
-    and collide elastically without friction for ``mixing_time`` mean free times (Enskog's
-    collision rate).  The velocity scale is set so collisions deflect ~1e-3 D (harmless,
-    only the ratio of deflection to diameter matters in a frictionless elastic gas).  Then the
-    motion is damped away with the contacts still open, and the velocities are zeroed.
-    Same seed, same gas.
+    Built without memory of any lattice: random sequential addition at a dilute solid fraction
+    (0.25, far below RSA saturation 0.38), then a frictionless elastic gas compressed
+    isotropically to ``solid_fraction`` over ``mixing_time`` mean free times (Enskog's collision
+    rate at the final density), which stays below hard-sphere freezing (0.494) and so
+    disordered.  The velocity scale only sets how deep collisions go (~1e-3 D; in a frictionless
+    elastic gas only that ratio matters).  Finally the motion is damped away with every contact
+    open and the velocities are zeroed.  Same seed, same gas.
     """
     from .simulation import Simulation  # the gas is made by running the engine itself
 
-    if not (0.0 < solid_fraction < 0.55):
-        raise ValueError(f"a granular gas needs 0 < solid_fraction < 0.55, got {solid_fraction!r}")
+    if not (0.0 < solid_fraction < 0.494):
+        raise ValueError(f"a granular gas needs 0 < solid_fraction < 0.494 (hard-sphere freezing), got {solid_fraction!r}")
     rng = np.random.default_rng(seed)
     diameters = sample_diameters(n, d1, ratio, rng)
-    cubes = int(np.ceil((n / 4.0) ** (1.0 / 3.0) - 1e-9))
-    side = float((np.sum(np.pi / 6.0 * diameters**3) / solid_fraction) ** (1.0 / 3.0))
-    lattice = fcc_packing(cubes, 1.0, lattice_constant=side / cubes)
-    sites = lattice.positions[rng.permutation(lattice.n)[:n]]
-    spacing = side / cubes / np.sqrt(2.0)
-    if spacing <= diameters.max() * (1.0 + 1e-6):
-        raise ValueError(f"solid fraction {solid_fraction} is too high to start {n} grains of ratio {ratio} "
-                         "from a lattice without overlap")
-    gas = Packing(sites, 0.5 * diameters, np.full(3, side), d1=d1)
-    if mixing_time <= 0:
+    volume = float(np.sum(np.pi / 6.0 * diameters**3))
+    start_fraction = min(0.25, solid_fraction)
+    side0 = (volume / start_fraction) ** (1.0 / 3.0)
+    side = (volume / solid_fraction) ** (1.0 / 3.0)
+    if side <= 2.0 * (2.0 * diameters.max() + 0.1 * d1):
+        raise ValueError(f"{n} grains make a cell of {side / d1:.2f} D1: too small for a periodic cell (need n >~ 30)")
+    gas = Packing(_random_sequential_addition(diameters, side0, rng), 0.5 * diameters, np.full(3, side0), d1=d1)
+    if mixing_time <= 0 and start_fraction == solid_fraction:
         return gas
 
     collider = material.replace(mu=0.0, damping_ratio=0.0)
@@ -203,8 +237,12 @@ def granular_gas(n: int, solid_fraction: float = 0.45, d1: float = 1e-3, ratio: 
     g = (1.0 - solid_fraction / 2.0) / (1.0 - solid_fraction) ** 3
     v_thermal = speed / np.sqrt(3.0)
     free_time = float(np.sqrt(np.pi) * np.mean(diameters) / (24.0 * solid_fraction * g * v_thermal))
+    duration = max(mixing_time, 1.0) * free_time
     sim = Simulation(gas, collider, progress=progress)
-    sim.run(time=mixing_time * free_time)
+    rate = np.log(side0 / side) / duration
+    sim._set_control(modes=["strain_rate"] * 3, strain_rate=[rate] * 3)
+    sim._advance(lambda: sim.cell[0] <= side * (1.0 + 1e-12), None, None, None)
+    sim._set_control(modes=["fixed"] * 3, strain_rate=[0.0] * 3)
     # Stop the gas without closing any gap: overdamped, frictionless, zero velocities repeatedly.
     sim.material = collider.replace(damping_ratio=5.0)
     for _ in range(1000):
@@ -216,5 +254,9 @@ def granular_gas(n: int, solid_fraction: float = 0.45, d1: float = 1e-3, ratio: 
         raise RuntimeError("granular_gas: could not open every contact of the mixed gas")
     sim.zero_velocities()
     out = sim.packing(with_contacts=False)
+    # the compression stops at a chunk end, slightly past the target: dilate back to the exact
+    # size (distances only grow, so no contact is created)
+    out.positions = out.positions * (side / out.cell)
+    out.cell = np.full(3, side)
     out.d1 = d1
     return out

@@ -1,0 +1,173 @@
+"""Simulation-level properties: energy conservation, periodic images, determinism, restart."""
+import math
+
+import numpy as np
+import pytest
+
+import grainlab
+import grainlab.dem as dem
+
+from .helpers import BOX, R, agitated_crystal, pair
+
+
+def total_energy(sim):
+    return sim.energies()["total"]
+
+
+def test_energy_is_conserved_without_damping_or_friction(rng):
+    """Velocity Verlet on a conservative Hertz packing: the energy error is O((w dt)^2) and
+    bounded.  At dt = 5e-4 of the contact period it stays below 1e-6 over 1e5 steps."""
+    packing, material, skin = agitated_crystal(rng, mu=0.0, zeta=0.0, skin_fraction=0.1)
+    sim = dem.Simulation(packing, material, skin=skin, time_step_fraction=5e-4)
+    e0 = total_energy(sim)
+    errors = []
+    sim.run(steps=100_000, callback=lambda s: errors.append(abs(total_energy(s) - e0) / e0), every=2000)
+    assert max(errors) <= 1e-6
+    assert sim.n_contacts > 0
+
+
+def test_energy_error_is_second_order_in_the_time_step(rng):
+    packing, material, skin = agitated_crystal(rng, mu=0.0, zeta=0.0, skin_fraction=0.1)
+    err = []
+    for fraction in (0.02, 0.01):
+        sim = dem.Simulation(packing.copy(), material, skin=skin, time_step_fraction=fraction)
+        e0 = total_energy(sim)
+        sim.run(time=200 * 0.02 * sim.dt / fraction)   # same physical time (dt fixed by stiffness)
+        e = []
+        sim.run(time=200 * sim.dt, callback=lambda s: e.append(abs(total_energy(s) - e0) / e0), every=10)
+        err.append(max(e))
+    assert err[0] / err[1] == pytest.approx(4.0, rel=0.35)
+
+
+def test_pair_across_the_boundary_behaves_as_inside():
+    mat = dem.Material(mu=0.3, damping_ratio=0.5)
+    vel = [[0.05, 0.02, 0.0], [-0.05, -0.02, 0.0]]
+    inside = pair(mat, overlap=-1e-9, velocities=vel, time_step=2e-8)
+    across = pair(mat, overlap=-1e-9, velocities=vel, time_step=2e-8, centre=(0.0, 5e-3, 5e-3))
+    assert across.positions[0, 0] > 0.5 * BOX       # grain 0 sits at the far side of the cell
+    for sim in (inside, across):
+        sim.run(steps=150)              # 3 us: mid-collision (Hertz duration 4.7 us)
+    a, b = inside.contacts(), across.contacts()
+    assert len(a["i"]) == 1 and len(b["i"]) == 1
+    # same dynamics; positions differ only by the round-off of where the periodic wrap falls
+    np.testing.assert_allclose(b["force"], a["force"], rtol=1e-9)
+    np.testing.assert_allclose(across.velocities, inside.velocities, rtol=1e-9)
+    np.testing.assert_allclose(across.spins, inside.spins, rtol=1e-9, atol=1e-12)
+
+
+def test_moving_the_cell_origin_changes_nothing(rng):
+    packing, material, skin = agitated_crystal(rng)
+    shifted = packing.copy()
+    shifted.positions = np.mod(packing.positions + np.array([0.37, -0.61, 0.12]) * packing.cell, packing.cell)
+    runs = []
+    for p in (packing, shifted):
+        sim = dem.Simulation(p, material, skin=skin)
+        sim.run(steps=300)
+        runs.append(sim)
+    a, b = runs
+    np.testing.assert_allclose(b.forces, a.forces, rtol=1e-7, atol=1e-9 * np.abs(a.forces).max())
+    np.testing.assert_allclose(b.stress(), a.stress(), rtol=1e-7)
+    assert a.n_contacts == b.n_contacts
+
+
+def run_state(sim):
+    return [sim.positions, sim.velocities, sim.spins, sim.forces, sim.torques, sim.cell, sim.stress(),
+            sim.contacts()["tangential_force"]]
+
+
+def test_results_do_not_depend_on_the_thread_count(rng):
+    packing, material, skin = agitated_crystal(rng)
+    states = []
+    for threads in (1, 2, 3):
+        grainlab.set_num_threads(threads)
+        try:
+            sim = dem.Simulation(packing.copy(), material, skin=skin)
+            with pytest.warns(RuntimeWarning, match="NOT in equilibrium"):
+                sim.compress(2e5, "oedometric", max_steps=800)
+            states.append(run_state(sim))
+        finally:
+            grainlab.set_num_threads(2)
+    assert sim._core.n_builds > 1
+    for other in states[1:]:
+        for x, y in zip(states[0], other):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_restart_from_hdf5_is_bit_for_bit(rng, tmp_path):
+    packing, material, skin = agitated_crystal(rng)
+    straight = dem.Simulation(packing.copy(), material, skin=skin)
+    with pytest.warns(RuntimeWarning, match="NOT in equilibrium"):
+        straight.compress(2e5, "oedometric", max_steps=1000)
+
+    first = dem.Simulation(packing.copy(), material, skin=skin)
+    with pytest.warns(RuntimeWarning):
+        first.compress(2e5, "oedometric", max_steps=450)   # stops off the 100-step schedule
+    first.save(tmp_path / "state.h5")
+    resumed = dem.Simulation.load(tmp_path / "state.h5")
+    resumed.run(steps=550)       # control and time step come from the file
+    assert resumed.steps == straight.steps == 1000
+    for x, y in zip(run_state(straight), run_state(resumed)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_ctrl_c_writes_a_checkpoint_that_resumes_exactly(rng, tmp_path):
+    packing, material, skin = agitated_crystal(rng)
+    straight = dem.Simulation(packing.copy(), material, skin=skin)
+    straight.run(steps=700)
+
+    path = tmp_path / "run.h5"
+    sim = dem.Simulation(packing.copy(), material, skin=skin, checkpoint=path, checkpoint_every=200)
+
+    def interrupt(s):
+        if s.steps == 300:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        sim.run(steps=700, callback=interrupt, every=50)
+    resumed = dem.Simulation.load(path)
+    assert resumed.steps == 300
+    resumed.run(steps=400)
+    for x, y in zip(run_state(straight), run_state(resumed)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_blow_up_raises_and_leaves_the_checkpoint_intact(rng, tmp_path):
+    packing, material, skin = agitated_crystal(rng)
+    path = tmp_path / "good.h5"
+    sim = dem.Simulation(packing, material, skin=skin, checkpoint=path, checkpoint_every=100)
+    sim.run(steps=100)
+    saved = path.read_bytes()
+    sim.set_velocities(sim.velocities * 1e5)          # ~ km/s: overlaps explode within a step
+    with pytest.raises(dem.SimulationError, match="exploded|non-finite"):
+        sim.run(steps=100)
+    assert path.read_bytes() == saved
+
+
+def test_fixed_time_step_above_stability_limit_is_refused(rng):
+    packing, material, skin = agitated_crystal(rng)
+    auto = dem.Simulation(packing, material, skin=skin)
+    with pytest.raises(ValueError, match="stability limit"):
+        dem.Simulation(packing, material, skin=skin, time_step=auto.dt * 100)
+
+
+def test_vtu_export_round_trip(rng, tmp_path):
+    import meshio
+    packing, material, skin = agitated_crystal(rng)
+    sim = dem.Simulation(packing, material, skin=skin)
+    sim.run(steps=10)
+    sim.to_vtu(tmp_path / "grains.vtu")
+    mesh = meshio.read(tmp_path / "grains.vtu")
+    np.testing.assert_allclose(mesh.points, sim.positions)
+    np.testing.assert_allclose(mesh.point_data["radius"], sim.radii)
+    np.testing.assert_allclose(mesh.point_data["force"], sim.forces)
+
+
+def test_equilibrium_report_uses_thesis_scales(rng):
+    packing, material, skin = agitated_crystal(rng, energy_ratio=0.0)
+    sim = dem.Simulation(packing, material, skin=skin)
+    rep = sim.equilibrium()
+    f1 = rep.stress_scale * (2 * R) ** 2
+    assert rep.force == pytest.approx(np.max(np.linalg.norm(sim.forces, axis=1)) / f1)
+    assert rep.stress_scale == pytest.approx(sim.stress()[0, 0])
+    assert rep.kinetic_energy == 0.0
+    assert math.isfinite(rep.torque)
