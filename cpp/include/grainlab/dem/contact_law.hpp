@@ -91,7 +91,19 @@ struct HertzMindlin {
       if (norm1 > 0.0) ft *= norm0 / norm1;
       // ... then the twist of the pair about it.
       const double twist = 0.5 * c.dt * (c.wi + c.wj).dot(n);
-      if (twist != 0.0) ft = std::cos(twist) * ft + std::sin(twist) * n.cross(ft);
+      if (twist != 0.0) {
+        // Per-step twists are tiny: the series is exact to round-off below 1e-3 rad (t^6/720).
+        double cs, sn;
+        if (std::abs(twist) < 1e-3) {
+          const double t2 = twist * twist;
+          cs = 1.0 - 0.5 * t2 * (1.0 - t2 / 12.0);
+          sn = twist * (1.0 - t2 / 6.0 * (1.0 - t2 / 20.0));
+        } else {
+          cs = std::cos(twist);
+          sn = std::sin(twist);
+        }
+        ft = cs * ft + sn * n.cross(ft);
+      }
       // Unloading: scale with the stiffness (no energy from a normal-load cycle).
       if (kt < hist.kt) ft *= kt / hist.kt;
     }

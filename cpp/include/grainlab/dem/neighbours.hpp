@@ -38,18 +38,24 @@ struct NeighbourList {
 
   index_t size() const { return static_cast<index_t>(first.size()); }
 
+  // Largest squared displacement since the build, in the current cell.
+  double max_displacement2(const Vec3& si, index_t i, const Vec3& length) const {
+    return length.cwiseProduct(PeriodicCell::nearest_image(si - reference[i])).squaredNorm();
+  }
+
+  bool needs_rebuild(double d2max, const PeriodicCell& cell) const {
+    const double rho = cell.length.cwiseQuotient(reference_length).minCoeff();
+    const double margin = rho * skin - std::max(0.0, 1.0 - rho) * 2.0 * max_radius;
+    return 2.0 * std::sqrt(d2max) >= margin;
+  }
+
   bool needs_rebuild(const std::vector<Vec3>& s, const PeriodicCell& cell) const {
     if (reference.size() != s.size()) return true;
     const index_t n = static_cast<index_t>(s.size());
     double d2max = 0.0;
 #pragma omp parallel for reduction(max : d2max) schedule(static)
-    for (index_t i = 0; i < n; ++i) {
-      const Vec3 d = cell.length.cwiseProduct(PeriodicCell::nearest_image(s[i] - reference[i]));
-      d2max = std::max(d2max, d.squaredNorm());
-    }
-    const double rho = cell.length.cwiseQuotient(reference_length).minCoeff();
-    const double margin = rho * skin - std::max(0.0, 1.0 - rho) * 2.0 * max_radius;
-    return 2.0 * std::sqrt(d2max) >= margin;
+    for (index_t i = 0; i < n; ++i) d2max = std::max(d2max, max_displacement2(s[i], i, cell.length));
+    return needs_rebuild(d2max, cell);
   }
 
   // Rebuild from positions s (reduced) and carry the history of pairs listed before and after.

@@ -66,19 +66,29 @@ class System {
   double time = 0.0;
   index_t steps = 0;
 
-  // Per pair, the force on j and the two torques of the last evaluation.
-  std::vector<PairForce> pair_force;
+  // Per pair, what the last evaluation gave: the force on j and the two torques (read only
+  // where `touching`), and for output the total normal force and the sliding flag.
+  struct PairLoad {
+    Vec3 force, torque_i, torque_j;
+  };
+  std::vector<PairLoad> pair_load;
+  std::vector<double> pair_normal_force;
+  std::vector<char> touching, sliding;
 
   index_t size() const { return static_cast<index_t>(s.size()); }
 
   void rebuild() { list.build(s, radius, cell, skin, history); }
 
-  // Forces at the current positions (and half-step velocities); fills `measures`.
-  void compute_forces(double dt) {
-    if (list.needs_rebuild(s, cell)) rebuild();
+  // Forces at the current positions (and half-step velocities); fills `measures`.  The list
+  // is checked here unless the caller already did (run() does it inside the drift).
+  void compute_forces(double dt, bool list_checked = false) {
+    if (!list_checked && list.needs_rebuild(s, cell)) rebuild();
     const index_t n = size();
     const index_t n_pairs = list.size();
-    pair_force.resize(n_pairs);
+    pair_load.resize(n_pairs);
+    pair_normal_force.resize(n_pairs);
+    touching.resize(n_pairs);
+    sliding.resize(n_pairs);
     const Vec3 eps_dot = cell.strain_rate();
 
     constexpr index_t block = 2048;
@@ -91,17 +101,18 @@ class System {
       for (index_t p = bk * block; p < p_end; ++p) {
         const index_t i = list.first[p], j = list.second[p];
         const Vec3 r = cell.branch(s[i], s[j]);
-        const double dist = r.norm();
-        const double overlap = radius[i] + radius[j] - dist;
+        const double sum_r = radius[i] + radius[j];
+        const double dist2 = r.squaredNorm();
         PairHistory& hist = history[p];
-        if (overlap <= 0.0) {
-          hist = PairHistory{};
-          pair_force[p] = PairForce{};
+        if (dist2 >= sum_r * sum_r) {
+          if (hist.kt != 0.0) hist = PairHistory{};
+          touching[p] = 0;
           continue;
         }
+        const double dist = std::sqrt(dist2);
         PairKinematics c;
         c.n = r / dist;
-        c.overlap = overlap;
+        c.overlap = sum_r - dist;
         c.ri = radius[i];
         c.rj = radius[j];
         c.mass = mass[i] * mass[j] / (mass[i] + mass[j]);
@@ -110,13 +121,16 @@ class System {
         c.wj = w[j];
         c.dt = dt;
         const PairForce f = law.evaluate(c, hist);
-        pair_force[p] = f;
-        acc.contact_stress += f.force * r.transpose();
+        pair_load[p] = PairLoad{f.force, f.torque_i, f.torque_j};
+        pair_normal_force[p] = f.normal_force;
+        touching[p] = 1;
+        sliding[p] = f.sliding;
+        acc.contact_stress.noalias() += f.force * r.transpose();
         const Vec3 n2 = c.n.cwiseProduct(c.n);
-        acc.voigt_modulus += (f.kn * n2.cwiseProduct(n2) + f.kt * n2.cwiseProduct(Vec3::Ones() - n2)) * (dist * dist);
+        acc.voigt_modulus += (f.kn * n2.cwiseProduct(n2) + f.kt * n2.cwiseProduct(Vec3::Ones() - n2)) * dist2;
         acc.elastic_energy += f.elastic_energy;
         acc.max_kn_over_mass = std::max(acc.max_kn_over_mass, f.kn / c.mass);
-        acc.max_overlap_fraction = std::max(acc.max_overlap_fraction, 0.5 * overlap / std::min(c.ri, c.rj));
+        acc.max_overlap_fraction = std::max(acc.max_overlap_fraction, 0.5 * c.overlap / std::min(c.ri, c.rj));
         ++acc.contacts;
         acc.sliding += f.sliding ? 1 : 0;
       }
@@ -135,39 +149,55 @@ class System {
     const double volume = cell.volume();
     total.contact_stress /= volume;
     total.voigt_modulus /= volume;
+    total.kinetic_stress = measures.kinetic_stress;
     measures = total;
 
 #pragma omp parallel for schedule(static)
     for (index_t i = 0; i < n; ++i) {
       Vec3 f = Vec3::Zero(), t = Vec3::Zero();
       for (index_t p = list.first_offset[i]; p < list.first_offset[i + 1]; ++p) {
-        f -= pair_force[p].force;
-        t += pair_force[p].torque_i;
+        if (!touching[p]) continue;
+        f -= pair_load[p].force;
+        t += pair_load[p].torque_i;
       }
       for (index_t q = list.second_offset[i]; q < list.second_offset[i + 1]; ++q) {
         const index_t p = list.second_pairs[q];
-        f += pair_force[p].force;
-        t += pair_force[p].torque_j;
+        if (!touching[p]) continue;
+        f += pair_load[p].force;
+        t += pair_load[p].torque_j;
       }
       force[i] = f;
       torque[i] = t;
     }
   }
 
+  // sum m v' v'^T / V over fixed blocks of grains, added in block order.
   void update_kinetic_stress() {
     const index_t n = size();
     constexpr index_t block = 4096;
     const index_t n_blocks = (n + block - 1) / block;
-    std::vector<Mat3> partial(n_blocks, Mat3::Zero());
+    std::vector<std::array<double, 6>> partial(n_blocks);
 #pragma omp parallel for schedule(static)
     for (index_t bk = 0; bk < n_blocks; ++bk) {
-      Mat3 acc = Mat3::Zero();
-      for (index_t i = bk * block; i < std::min(n, (bk + 1) * block); ++i) acc += mass[i] * v[i] * v[i].transpose();
+      std::array<double, 6> acc{};
+      for (index_t i = bk * block; i < std::min(n, (bk + 1) * block); ++i) {
+        const Vec3 mv = mass[i] * v[i];
+        acc[0] += mv(0) * v[i](0);
+        acc[1] += mv(1) * v[i](1);
+        acc[2] += mv(2) * v[i](2);
+        acc[3] += mv(0) * v[i](1);
+        acc[4] += mv(0) * v[i](2);
+        acc[5] += mv(1) * v[i](2);
+      }
       partial[bk] = acc;
     }
-    Mat3 total = Mat3::Zero();
-    for (const Mat3& a : partial) total += a;
-    measures.kinetic_stress = total / cell.volume();
+    std::array<double, 6> total{};
+    for (const auto& a : partial)
+      for (int k = 0; k < 6; ++k) total[k] += a[k];
+    const double inv_v = 1.0 / cell.volume();
+    Mat3& k = measures.kinetic_stress;
+    k << total[0], total[3], total[4], total[3], total[1], total[5], total[4], total[5], total[2];
+    k *= inv_v;
   }
 
   Mat3 stress() const { return measures.contact_stress + measures.kinetic_stress; }
@@ -217,13 +247,19 @@ class System {
         if (control.mode[a] == AxisControl::strain_rate)
           new_length(a) = cell.length(a) * std::exp(-control.strain_rate(a) * dt);  // exact for constant eps_dot
       const Vec3 mid_length = 0.5 * (cell.length + new_length);
-#pragma omp parallel for schedule(static)
+      const bool have_list = list.reference.size() == s.size();
+      double d2max = have_list ? 0.0 : kInf;
+#pragma omp parallel for schedule(static) reduction(max : d2max)
       for (index_t i = 0; i < n; ++i) {
         const Vec3 moved = s[i] + dt * v[i].cwiseQuotient(mid_length);
         s[i] = Vec3(PeriodicCell::wrap(moved(0)), PeriodicCell::wrap(moved(1)), PeriodicCell::wrap(moved(2)));
+        if (have_list) d2max = std::max(d2max, list.max_displacement2(s[i], i, new_length));
       }
       cell.length = new_length;
-      compute_forces(dt);
+      for (int a = 0; a < 3; ++a)  // Ldot/L = -eps_dot exactly at the new length
+        if (control.mode[a] == AxisControl::strain_rate) cell.rate(a) = -control.strain_rate(a) * cell.length(a);
+      if (!have_list || list.needs_rebuild(d2max, cell)) rebuild();
+      compute_forces(dt, true);
 #pragma omp parallel for schedule(static)
       for (index_t i = 0; i < n; ++i) {
         v[i] += (0.5 * dt / mass[i]) * force[i];
