@@ -97,7 +97,8 @@ def test_restart_from_hdf5_is_bit_for_bit(rng, tmp_path):
     packing, material, skin = agitated_crystal(rng)
     straight = dem.Simulation(packing.copy(), material, skin=skin)
     with pytest.warns(RuntimeWarning, match="NOT in equilibrium"):
-        straight.compress(2e5, "oedometric", max_steps=1000)
+        straight.compress(2e5, "oedometric", max_steps=450)   # stops off the 100-step schedule
+    straight.run(steps=550)
 
     first = dem.Simulation(packing.copy(), material, skin=skin)
     with pytest.warns(RuntimeWarning):

@@ -390,7 +390,7 @@ class Simulation:
 
     def compress(self, target_stress: float, mode: str = "oedometric", *, inertial_number: float = 1e-3,
                  axis: int = 0, max_steps: int | None = None, callback=None, every: int | None = None,
-                 cell_mass: float | None = None) -> EquilibriumReport:
+                 cell_mass: float | None = None, quench_spins: bool = True) -> EquilibriumReport:
         """Stress control to ``target_stress`` (Pa) and on to equilibrium (sec. 4.2-4.3).
 
         ``mode="oedometric"``: sigma_aa on ``axis`` only, the other lengths fixed;
@@ -398,7 +398,8 @@ class Simulation:
         M d2L/dt2 = A (sigma_aa - target) - c dL/dt, with M the total grain mass (default),
         c critical for the cell mode estimated from the contact stiffnesses (Voigt), and
         |eps_dot| capped at the rate of ``inertial_number`` at the target stress (4.5).
-        Returns the equilibrium report (warns if ``max_steps`` ran out first).
+        Returns the equilibrium report (warns if ``max_steps`` ran out first); ``quench_spins``
+        as in :meth:`equilibrate`.
         """
         if not (target_stress > 0 and math.isfinite(target_stress)):
             raise ValueError(f"target_stress must be positive, got {target_stress!r}")
@@ -413,14 +414,24 @@ class Simulation:
         self._set_control(modes=modes, target_stress=targets,
                           max_strain_rate=self.rate_for_inertial_number(inertial_number, target_stress),
                           cell_mass=float(self._mass.sum()) if cell_mass is None else float(cell_mass))
-        return self.equilibrate(max_steps=max_steps, callback=callback, every=every)
+        return self.equilibrate(max_steps=max_steps, callback=callback, every=every, quench_spins=quench_spins)
 
-    def equilibrate(self, *, max_steps: int | None = None, callback=None, every: int | None = None) -> EquilibriumReport:
+    def equilibrate(self, *, max_steps: int | None = None, callback=None, every: int | None = None,
+                    quench_spins: bool = True) -> EquilibriumReport:
         """Run until the sec. 4.3 equilibrium criteria hold.
 
         Stress-controlled axes keep their targets; if nothing is stress controlled, the axial
         length (axis 0) is put under stress control at the current sigma_11 and the others are
         fixed, as when a strain-controlled loading path is stopped to record a configuration.
+
+        ``quench_spins``: at each test (every :attr:`SCHEDULE` steps) that fails, all spins are
+        set to zero.  The model has no rolling or twisting resistance, so rolling mechanisms
+        (rattlers, chains, loosely held clusters) keep their spin forever and the kinetic
+        criterion could never be met; the quench only removes kinetic energy, so the state it
+        leads to is a static equilibrium of the same model (forces and torques balanced).
+        Measured on a 500-grain pack at 10 kPa: 7.4e-7 F1 D1 per grain left after 6e5 steps
+        without it (99 % rotational, in rattlers and 2-3 contact grains), equilibrium 1100 steps
+        after switching it on.
         """
         c = self._control
         if "stress" not in c["modes"]:
@@ -434,6 +445,8 @@ class Simulation:
 
         def done():
             state["report"] = self.equilibrium()
+            if quench_spins and not state["report"].converged:
+                self._core.spins = np.zeros((self.n, 3))
             return state["report"].converged
 
         self._advance(done, max_steps, callback, every, test_every=self.SCHEDULE)
