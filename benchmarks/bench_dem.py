@@ -5,14 +5,22 @@ cached), run in a fixed cell with mu = 0.3, the same time step and skin in every
 damping ratio is 0.5 (a value LAMMPS's coeff_restitution damping represents exactly; the thesis
 default 0.98 is out of its range).  Timed: the stepping loop only (LAMMPS's "Loop time", YADE's
 O.run inside the process, our C++ run()), median of --repeat interleaved runs, each from the
-same saved state.  Prints one JSON line per measurement and a summary line with the ratios:
+same saved state, the contacts' tangential history cleared in every code (LAMMPS's data file
+cannot carry it).  Prints one JSON line per measurement and a summary line with the ratios:
 
     particle_steps_per_s, ns_per_contact_step, speedup_vs_lammps_1thread, speedup_2_threads
 
 and the projected wall time of the thesis's oedometric loading of N = 4000 at I = 1e-5 from
 10 kPa to 31.6 MPa (from the measured throughput and our time-step rule).
 
-    PYTHONPATH=$PWD/python:$PWD python benchmarks/bench_dem.py --sizes 4000,13500 --steps 2000
+    PYTHONPATH=$PWD/python:$PWD python benchmarks/bench_dem.py --sizes 4000,13500
+
+Why short runs: LAMMPS caps friction with the total normal force (elastic + viscous), we with
+the elastic one (documented model difference).  Without damping or without friction the two
+codes follow the same trajectory (checked on the 4000-grain pack: the contact count goes
+8448 -> 473 (mu = 0), 1228 (zeta = 0) identically in both over 2000 steps), but with both the
+history-free pack unjams faster in LAMMPS (2116 contacts left vs 6120 after 2000 steps), which
+would make it do less work per step.  Over 400 steps both keep > 99 % of the contacts.
 """
 from __future__ import annotations
 
@@ -45,6 +53,12 @@ def grainlab_run(state_path, steps, threads):
     sim = dem.Simulation.load(state_path)
     sim.material = sim.material.replace(mu=MU, damping_ratio=ZETA)
     sim._set_control(modes=["fixed"] * 3, strain_rate=[0.0] * 3)
+    # LAMMPS and YADE start their contacts without tangential history (a data file cannot
+    # carry it); so do we, or the frictional pack would stay jammed here and unjam there.
+    h = sim._core.list_state()
+    sim._core.restore_list(h["i"], h["j"], np.zeros_like(h["tangential_force"]), np.zeros_like(h["history_normal"]),
+                           np.zeros_like(h["tangential_stiffness"]), h["reference"], h["reference_length"], h["builds"])
+    sim._core.compute_forces(0.0)
     c0 = sim.n_contacts
     t = time.perf_counter()
     ok = sim._core.run(int(steps), float(sim.dt))
@@ -96,7 +110,8 @@ def projected_oedometric_loading(sim: dem.Simulation, throughput: float, n: int 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", default="4000,13500")
-    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--steps", type=int, default=400,
+                    help="steps per timed run; short enough that the pack stays dense in every code (see the docstring)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--threads", default="1,2")
     ap.add_argument("--no-lammps", action="store_true")
@@ -116,7 +131,9 @@ def main(argv=None):
         yade = yade_peer if yade_peer.available() else None
 
     for n in sizes:
-        sim = dense_packing(n)
+        prepared = dense_packing(n)
+        # a fresh Simulation stores the grains in cell-list order (as LAMMPS sorts its atoms)
+        sim = dem.Simulation(prepared.packing(), prepared.material, skin=prepared.skin)
         state = CACHE / f"bench_state_{n}.h5"
         sim.save(state, overwrite=True)
         material = sim.material

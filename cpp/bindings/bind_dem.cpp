@@ -234,6 +234,7 @@ void bind_dem(py::module_& m) {
              sys.list.skin = sys.skin;
              sys.list.max_radius = *std::max_element(sys.radius.begin(), sys.radius.end());
              sys.list.builds = builds;
+             sys.update_pair_constants();
              sys.touching.assign(m, 0);
              sys.sliding.assign(m, 0);
              sys.pair_load.resize(m);

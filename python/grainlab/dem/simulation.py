@@ -84,7 +84,8 @@ class Simulation:
 
     def __init__(self, packing: Packing, material: Material = GLASS, *, skin: float | None = None,
                  time_step: float | None = None, time_step_fraction: float = 0.02,
-                 checkpoint=None, checkpoint_every: int | None = None, progress: bool | None = None):
+                 checkpoint=None, checkpoint_every: int | None = None, progress: bool | None = None,
+                 _storage_order=None):
         if not isinstance(packing, Packing):
             raise TypeError(f"packing must be a grainlab.dem.Packing, got {type(packing).__name__}")
         if not isinstance(material, Material):
@@ -108,14 +109,22 @@ class Simulation:
             raise ValueError(f"checkpoint_every must be a positive number of steps, got {checkpoint_every!r}")
         self.progress = progress
 
-        radii = packing.radii
+        # Storage order: grains are kept sorted by cell-list bin, so that a grain's neighbours
+        # sit near it in memory (the contact loop reads them at every step); users see their
+        # own order through _order / _slot.  Fixed at construction: quasi-static runs keep
+        # their neighbours, and a checkpoint stores it for an exact restart.
+        self._order = (_spatial_order(packing.positions / packing.cell, 4.0 * packing.radii.max() + self.skin, packing.cell)
+                       if _storage_order is None else np.asarray(_storage_order, dtype=np.int64))
+        self._slot = np.empty_like(self._order)
+        self._slot[self._order] = np.arange(self._order.size)
+        radii = packing.radii[self._order]
         self._mass = material.mass(radii)
         self._inertia = material.moment_of_inertia(radii)
         self._core = _core.dem.HertzMindlinSystem(
-            np.ascontiguousarray(packing.positions / packing.cell), radii, self._mass, self._inertia,
+            np.ascontiguousarray(packing.positions[self._order] / packing.cell), radii, self._mass, self._inertia,
             packing.cell, self.skin)
-        self._core.velocities = packing.velocities
-        self._core.spins = packing.spins
+        self._core.velocities = packing.velocities[self._order]
+        self._core.spins = packing.spins[self._order]
         self._material = material
         self._apply_material()
         self._control = {"modes": ["fixed"] * 3, "strain_rate": [0.0] * 3, "target_stress": [0.0] * 3,
@@ -124,7 +133,7 @@ class Simulation:
         self._apply_control()
         self.dt = self._fixed_dt if self._fixed_dt is not None else 0.0
         if packing.contacts is not None:
-            self._restore_contacts(packing.contacts)
+            self._restore_contacts(self._to_storage(packing.contacts))
         else:
             self._core.rebuild()
         self._core.compute_forces(self.dt)
@@ -188,32 +197,32 @@ class Simulation:
 
     @property
     def positions(self) -> np.ndarray:
-        return np.array(self._core.reduced_positions) * self.cell
+        return np.array(self._core.reduced_positions)[self._slot] * self.cell
 
     @property
     def velocities(self) -> np.ndarray:
         """Fluctuating velocities v' (the affine part is strain_rate o x)."""
-        return np.array(self._core.velocities)
+        return np.array(self._core.velocities)[self._slot]
 
     @property
     def spins(self) -> np.ndarray:
-        return np.array(self._core.spins)
+        return np.array(self._core.spins)[self._slot]
 
     @property
     def forces(self) -> np.ndarray:
-        return np.array(self._core.forces)
+        return np.array(self._core.forces)[self._slot]
 
     @property
     def torques(self) -> np.ndarray:
-        return np.array(self._core.torques)
+        return np.array(self._core.torques)[self._slot]
 
     @property
     def radii(self) -> np.ndarray:
-        return np.array(self._core.radius)
+        return np.array(self._core.radius)[self._slot]
 
     @property
     def masses(self) -> np.ndarray:
-        return self._mass.copy()
+        return self._mass[self._slot]
 
     @property
     def n_contacts(self) -> int:
@@ -263,17 +272,24 @@ class Simulation:
                 "total": kt + kr + float(self._core.elastic_energy)}
 
     def contacts(self) -> dict:
-        """Arrays over the contacts: i, j, force (on j, N), normal_force, tangential_force,
-        branch (i -> j, nearest image, m), sliding."""
-        return dict(self._core.pairs(True))
+        """Arrays over the contacts, sorted by (i, j) with i < j: i, j, force (on j from i, N),
+        normal_force, tangential_force (on j), branch (i -> j, nearest image, m), sliding."""
+        c = dict(self._core.pairs(True))
+        i, j = self._order[c["i"]], self._order[c["j"]]
+        swap = i > j                       # report user indices with i < j: vectors i -> j flip
+        for key in ("force", "tangential_force", "branch", "history_normal"):
+            c[key] = np.where(swap[:, None], -c[key], c[key])
+        c["i"], c["j"] = np.where(swap, j, i), np.where(swap, i, j)
+        order = np.lexsort((c["j"], c["i"]))
+        return {k: v[order] for k, v in c.items()}
 
     def set_velocities(self, velocities=None, spins=None):
         """Replace the fluctuating velocities and/or spins (N, 3), e.g. to drive grains kinematically."""
         from .packing import _vectors
         if velocities is not None:
-            self._core.velocities = _vectors("velocities", velocities, self.n)
+            self._core.velocities = _vectors("velocities", velocities, self.n)[self._order]
         if spins is not None:
-            self._core.spins = _vectors("spins", spins, self.n)
+            self._core.spins = _vectors("spins", spins, self.n)[self._order]
 
     def zero_velocities(self):
         """Remove all kinetic energy (velocities and spins set to zero)."""
@@ -530,13 +546,33 @@ class Simulation:
     def packing(self, with_contacts: bool = True) -> Packing:
         """A snapshot of the grains (with the contact history for an exact restart)."""
         return Packing(self.positions, self.radii, self.cell, self.velocities, self.spins, d1=self.d1,
-                       contacts=self._contact_history() if with_contacts else None)
+                       contacts=self._from_storage(self._contact_history()) if with_contacts else None)
 
     def _contact_history(self) -> ContactHistory:
+        """The Verlet list and its history, in storage order."""
         s = self._core.list_state()
         return ContactHistory(np.asarray(s["i"]), np.asarray(s["j"]), np.asarray(s["tangential_force"]),
                               np.asarray(s["history_normal"]), np.asarray(s["tangential_stiffness"]),
                               np.asarray(s["reference"]), np.asarray(s["reference_length"]), int(s["builds"]))
+
+    @staticmethod
+    def _relabel(c: ContactHistory, new_index, reference) -> ContactHistory:
+        """Pairs renumbered by ``new_index``, put back to i < j (the pair's vectors, defined from
+        i to j, change sign when i and j swap) and sorted as the list requires."""
+        i, j = new_index[np.asarray(c.i)], new_index[np.asarray(c.j)]
+        swap = i > j
+        sign = np.where(swap, -1.0, 1.0)[:, None]
+        i, j = np.where(swap, j, i), np.where(swap, i, j)
+        order = np.lexsort((j, i))
+        return ContactHistory(i[order], j[order], (np.asarray(c.tangential_force) * sign)[order],
+                              (np.asarray(c.history_normal) * sign)[order], np.asarray(c.tangential_stiffness)[order],
+                              reference, np.asarray(c.reference_length), c.builds)
+
+    def _to_storage(self, c: ContactHistory) -> ContactHistory:
+        return self._relabel(c, self._slot, np.asarray(c.reference)[self._order])
+
+    def _from_storage(self, c: ContactHistory) -> ContactHistory:
+        return self._relabel(c, self._order, np.asarray(c.reference)[self._slot])
 
     def _restore_contacts(self, c: ContactHistory):
         self._core.restore_list(np.asarray(c.i, np.int64), np.asarray(c.j, np.int64),
@@ -554,8 +590,11 @@ class Simulation:
                                    "fixed_time_step": self._fixed_dt},
                       "control": self._control},
             "groups": {
-                "grains": {"reduced_positions": np.array(self._core.reduced_positions), "velocities": self.velocities,
-                           "spins": self.spins, "forces": self.forces, "torques": self.torques, "radii": self.radii},
+                # in storage order, with the order itself (user index of each stored grain)
+                "grains": {"reduced_positions": np.array(self._core.reduced_positions),
+                           "velocities": np.array(self._core.velocities), "spins": np.array(self._core.spins),
+                           "forces": np.array(self._core.forces), "torques": np.array(self._core.torques),
+                           "radii": np.array(self._core.radius), "storage_order": self._order},
                 "cell": {"length": self.cell, "rate": np.array(self._core.cell_rate)},
                 "measures": {"contact_stress": np.array(self._core.contact_stress),
                              "kinetic_stress": np.array(self._core.kinetic_stress),
@@ -586,11 +625,16 @@ class Simulation:
         contacts = ContactHistory(c["i"], c["j"], c["tangential_force"], c["history_normal"],
                                   c["tangential_stiffness"], c["reference"], c["reference_length"], int(c["builds"]))
         packing = Packing(grains["reduced_positions"] * cell["length"], grains["radii"], cell["length"],
-                          grains["velocities"], grains["spins"], d1=float(a["d1"]), contacts=contacts)
+                          grains["velocities"], grains["spins"], d1=float(a["d1"]))
         settings = a["settings"]
+        n = packing.n
         sim = cls(packing, mat, skin=settings["skin"], time_step=settings["fixed_time_step"],
                   time_step_fraction=settings["time_step_fraction"], checkpoint=checkpoint,
-                  checkpoint_every=checkpoint_every, progress=progress)
+                  checkpoint_every=checkpoint_every, progress=progress, _storage_order=np.arange(n))
+        # the file is in storage order (files written before the order existed: identity)
+        sim._order = np.asarray(grains.get("storage_order", np.arange(n)), dtype=np.int64)
+        sim._slot = np.empty_like(sim._order)
+        sim._slot[sim._order] = np.arange(n)
         core = sim._core
         core.reduced_positions = grains["reduced_positions"]   # exact bits, not (x / L)
         core.cell_length = cell["length"]
@@ -612,6 +656,13 @@ class Simulation:
         """Grains as VTU points with radius, velocity, spin, force and torque fields (meshio)."""
         write_grains_vtu(path, self.positions, self.radii, velocity=self.velocities, spin=self.spins,
                          force=self.forces, torque=self.torques)
+
+
+def _spatial_order(reduced, width, cell):
+    """Grains sorted by cell-list bin (bins about ``width`` wide), grain index within a bin."""
+    nb = np.maximum(1, (np.asarray(cell) // width).astype(np.int64))
+    b = np.minimum((reduced * nb).astype(np.int64), nb - 1)
+    return np.lexsort((np.arange(len(reduced)), b[:, 2], b[:, 1], b[:, 0])).astype(np.int64)
 
 
 def _check_axis(axis):

@@ -24,9 +24,9 @@ struct PeriodicCell {
   Vec3 strain_rate() const { return rate.cwiseQuotient(length); }  // d(ln L)/dt (extension > 0)
 
   // Reduced separation s_j - s_i folded to its nearest image, each component in [-1/2, 1/2].
-  static Vec3 nearest_image(const Vec3& ds) {
-    return Vec3(ds(0) - std::floor(ds(0) + 0.5), ds(1) - std::floor(ds(1) + 0.5), ds(2) - std::floor(ds(2) + 0.5));
-  }
+  // Both s are in [0, 1), so |ds| < 1 and one conditional shift is exact (no floor needed).
+  static double fold(double d) { return d > 0.5 ? d - 1.0 : (d < -0.5 ? d + 1.0 : d); }
+  static Vec3 nearest_image(const Vec3& ds) { return Vec3(fold(ds(0)), fold(ds(1)), fold(ds(2))); }
   // Branch vector r_ij from i to j (nearest image), in metres.
   Vec3 branch(const Vec3& si, const Vec3& sj) const { return length.cwiseProduct(nearest_image(sj - si)); }
 

@@ -42,7 +42,8 @@ struct PairKinematics {
   Vec3 n;            // unit normal i -> j
   double overlap;    // h > 0 in contact
   double ri, rj;     // radii
-  double mass;       // m_ij = m_i m_j / (m_i + m_j)
+  double sqrt_d;     // sqrt(d_ij), d_ij = 4 R_i R_j / (R_i + R_j)   (per pair, cached at list builds)
+  double mass;       // m_ij = m_i m_j / (m_i + m_j)                  (idem)
   Vec3 dv;           // v_j - v_i including the affine part eps_dot o r_ij
   Vec3 wi, wj;       // spins
   double dt;
@@ -60,17 +61,23 @@ struct PairForce {
   bool sliding = false;
 };
 
+#if defined(__GNUC__)
+#define GRAINLAB_ALWAYS_INLINE inline __attribute__((always_inline))
+#else
+#define GRAINLAB_ALWAYS_INLINE inline
+#endif
+
 struct HertzMindlin {
   double e_tilde = 0.0;        // E / (1 - nu^2)
   double kt_over_kn = 0.0;     // (2 - 2 nu) / (2 - nu)
   double friction = 0.0;       // mu
   double damping_ratio = 0.0;  // zeta
 
-  PairForce evaluate(const PairKinematics& c, PairHistory& hist) const {
+  // Inlined into the contact loop: it runs once per contact per step.
+  GRAINLAB_ALWAYS_INLINE PairForce evaluate(const PairKinematics& c, PairHistory& hist) const {
     PairForce out;
     const double h = c.overlap;
-    const double d = 4.0 * c.ri * c.rj / (c.ri + c.rj);
-    const double sqrt_dh = std::sqrt(d * h);
+    const double sqrt_dh = c.sqrt_d * std::sqrt(h);
     const double fn_elastic = e_tilde * sqrt_dh * h / 3.0;
     const double kn = 0.5 * e_tilde * sqrt_dh;
     const double kt = kt_over_kn * kn;
@@ -85,10 +92,19 @@ struct HertzMindlin {
     Vec3 ft = hist.tangential;
     if (hist.kt > 0.0) {
       // Objectivity: follow the rolling of the normal, keeping |F_T| ...
-      const double norm0 = ft.norm();
-      ft -= ft.dot(n) * n;
-      const double norm1 = ft.norm();
-      if (norm1 > 0.0) ft *= norm0 / norm1;
+      const double ft2_old = ft.squaredNorm();
+      if (ft2_old > 0.0) {
+        const double fn_part = ft.dot(n);
+        ft -= fn_part * n;
+        // |F_T| restored: factor 1/sqrt(1 - x), x = (F_T.n)^2/|F_T|^2 ~ (normal rotation per
+        // step)^2; the series is exact to round-off for x < 1e-6 (next term 5/16 x^3).
+        const double x = fn_part * fn_part / ft2_old;
+        if (x < 1e-6) {
+          ft *= 1.0 + x * (0.5 + 0.375 * x);
+        } else if (x < 1.0) {
+          ft *= 1.0 / std::sqrt(1.0 - x);
+        }
+      }
       // ... then the twist of the pair about it.
       const double twist = 0.5 * c.dt * (c.wi + c.wj).dot(n);
       if (twist != 0.0) {

@@ -77,7 +77,25 @@ class System {
 
   index_t size() const { return static_cast<index_t>(s.size()); }
 
-  void rebuild() { list.build(s, radius, cell, skin, history); }
+  // Per-pair constants of the contact law, recomputed whenever the list changes.
+  std::vector<double> pair_sqrt_d, pair_mass;
+
+  void rebuild() {
+    list.build(s, radius, cell, skin, history);
+    update_pair_constants();
+  }
+
+  void update_pair_constants() {
+    const index_t n_pairs = list.size();
+    pair_sqrt_d.resize(n_pairs);
+    pair_mass.resize(n_pairs);
+#pragma omp parallel for schedule(static)
+    for (index_t p = 0; p < n_pairs; ++p) {
+      const index_t i = list.first[p], j = list.second[p];
+      pair_sqrt_d[p] = std::sqrt(4.0 * radius[i] * radius[j] / (radius[i] + radius[j]));
+      pair_mass[p] = mass[i] * mass[j] / (mass[i] + mass[j]);
+    }
+  }
 
   // Forces at the current positions (and half-step velocities); fills `measures`.  The list
   // is checked here unless the caller already did (run() does it inside the drift).
@@ -115,7 +133,8 @@ class System {
         c.overlap = sum_r - dist;
         c.ri = radius[i];
         c.rj = radius[j];
-        c.mass = mass[i] * mass[j] / (mass[i] + mass[j]);
+        c.sqrt_d = pair_sqrt_d[p];
+        c.mass = pair_mass[p];
         c.dv = v[j] - v[i] + eps_dot.cwiseProduct(r);
         c.wi = w[i];
         c.wj = w[j];
