@@ -108,7 +108,7 @@ for zeta, style in [(0.0, "-"), (0.98, "--")]:
         print(f"undamped: F_max {f.max():.6g} N (Hertz {col.max_force:.6g}, rel. err {f.max() / col.max_force - 1:.1e}); "
               f"duration {times[1] - times[0]:.6g} s (Hertz {col.duration:.6g}, rel. err {(times[1] - times[0]) / col.duration - 1:.1e})")
     else:
-        print(f"zeta = {zeta}: restitution {-dv[-1] / v:.4f} (scaled equation: {mat.coefficient_of_restitution:.4f}, "
+        print(f"zeta = {zeta}: restitution {dv[-1] / v:.4f} (scaled equation: {mat.coefficient_of_restitution:.4f}, "
               "first order in dt because the viscous force sees the half-step velocity)")
 axes[0].set(xlabel="overlap h (nm)", ylabel="normal force (N)")
 axes[1].set(xlabel="time (us)", ylabel="normal force (N)")
