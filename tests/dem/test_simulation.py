@@ -172,3 +172,20 @@ def test_equilibrium_report_uses_thesis_scales(rng):
     assert rep.stress_scale == pytest.approx(sim.stress()[0, 0])
     assert rep.kinetic_energy == 0.0
     assert math.isfinite(rep.torque)
+
+
+def test_contact_history_survives_verlet_list_rebuilds():
+    """A loaded pair sheared slowly: a tiny skin forces a rebuild every few steps while the pair
+    stays in contact; the tangential force must be the same as with a skin that never rebuilds."""
+    from .helpers import heavy
+    mat = heavy(dem.Material(mu=10.0, damping_ratio=0.0))
+    runs = []
+    for skin in (1e-4, 2e-9):
+        sim = pair(mat, overlap=1e-6, time_step=1e-6, skin=skin)
+        sim.set_velocities([[0, 0, 0], [0, 1e-3, 0]])       # 1e-9 m per step
+        builds0 = sim._core.n_builds
+        sim.run(steps=200)
+        runs.append((sim.contacts()["tangential_force"][0], sim._core.n_builds - builds0))
+    (ft_ref, builds_ref), (ft, builds) = runs
+    assert builds_ref == 0 and builds >= 50
+    np.testing.assert_array_equal(ft, ft_ref)
