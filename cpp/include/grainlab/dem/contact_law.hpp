@@ -139,7 +139,7 @@ struct HertzMindlin {
     out.normal_force = fn;
     out.kn = kn;
     out.kt = kt;
-    out.elastic_energy = 0.4 * fn_elastic * h + (kt > 0.0 ? 0.5 * ft.squaredNorm() / kt : 0.0);
+    out.elastic_energy = 0.4 * fn_elastic * h + 0.5 * ft.squaredNorm() / kt;  // kt > 0: h > 0 here
 
     hist.tangential = ft;
     hist.normal = n;

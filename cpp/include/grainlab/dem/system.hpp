@@ -98,9 +98,15 @@ class System {
   }
 
   // Forces at the current positions (and half-step velocities); fills `measures`.  The list
-  // is checked here unless the caller already did (run() does it inside the drift).
-  void compute_forces(double dt, bool list_checked = false) {
+  // is checked here unless the caller already did (run() does it inside the drift).  The
+  // elastic energy is summed only when `all_measures` (run() asks on its last step), and the
+  // Voigt sums only then or when a stress-controlled axis needs them for the cell damping.
+  void compute_forces(double dt, bool list_checked = false, bool all_measures = true) {
     if (!list_checked && list.needs_rebuild(s, cell)) rebuild();
+    bool stress_control = false;
+    for (int a = 0; a < 3; ++a) stress_control |= control.mode[a] == AxisControl::stress;
+    const bool want_voigt = all_measures || stress_control;
+    const bool want_energy = all_measures;
     const index_t n = size();
     const index_t n_pairs = list.size();
     pair_load.resize(n_pairs);
@@ -145,9 +151,11 @@ class System {
         touching[p] = 1;
         sliding[p] = f.sliding;
         acc.contact_stress.noalias() += f.force * r.transpose();
-        const Vec3 n2 = c.n.cwiseProduct(c.n);
-        acc.voigt_modulus += (f.kn * n2.cwiseProduct(n2) + f.kt * n2.cwiseProduct(Vec3::Ones() - n2)) * dist2;
-        acc.elastic_energy += f.elastic_energy;
+        if (want_voigt) {
+          const Vec3 n2 = c.n.cwiseProduct(c.n);
+          acc.voigt_modulus += (f.kn * n2.cwiseProduct(n2) + f.kt * n2.cwiseProduct(Vec3::Ones() - n2)) * dist2;
+        }
+        if (want_energy) acc.elastic_energy += f.elastic_energy;
         acc.max_kn_over_mass = std::max(acc.max_kn_over_mass, f.kn / c.mass);
         acc.max_overlap_fraction = std::max(acc.max_overlap_fraction, 0.5 * c.overlap / std::min(c.ri, c.rj));
         ++acc.contacts;
@@ -278,7 +286,7 @@ class System {
       for (int a = 0; a < 3; ++a)  // Ldot/L = -eps_dot exactly at the new length
         if (control.mode[a] == AxisControl::strain_rate) cell.rate(a) = -control.strain_rate(a) * cell.length(a);
       if (!have_list || list.needs_rebuild(d2max, cell)) rebuild();
-      compute_forces(dt, true);
+      compute_forces(dt, true, step + 1 == n_steps);
 #pragma omp parallel for schedule(static)
       for (index_t i = 0; i < n; ++i) {
         v[i] += (0.5 * dt / mass[i]) * force[i];
