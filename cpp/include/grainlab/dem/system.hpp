@@ -101,7 +101,7 @@ class System {
   // is checked here unless the caller already did (run() does it inside the drift).  The
   // elastic energy is summed only when `all_measures` (run() asks on its last step), and the
   // Voigt sums only then or when a stress-controlled axis needs them for the cell damping.
-  void compute_forces(double dt, bool list_checked = false, bool all_measures = true) {
+  void compute_forces(double dt, bool list_checked = false, bool all_measures = true, double kick_dt = 0.0) {
     if (!list_checked && list.needs_rebuild(s, cell)) rebuild();
     bool stress_control = false;
     for (int a = 0; a < 3; ++a) stress_control |= control.mode[a] == AxisControl::stress;
@@ -179,45 +179,56 @@ class System {
     total.kinetic_stress = measures.kinetic_stress;
     measures = total;
 
+    // Each grain gathers its pairs in list order; with kick_dt the second half kick of the
+    // step and the kinetic stress are done in the same pass (fixed blocks of grains, their
+    // partial sums added in block order, as update_kinetic_stress).
+    const bool kick = kick_dt != 0.0;
+    const index_t n_gblocks = (n + kGrainBlock - 1) / kGrainBlock;
+    std::vector<std::array<double, 6>> kinetic(kick ? n_gblocks : 0);
 #pragma omp parallel for schedule(static)
-    for (index_t i = 0; i < n; ++i) {
-      Vec3 f = Vec3::Zero(), t = Vec3::Zero();
-      for (index_t p = list.first_offset[i]; p < list.first_offset[i + 1]; ++p) {
-        if (!touching[p]) continue;
-        f -= pair_load[p].force;
-        t += pair_load[p].torque_i;
+    for (index_t bk = 0; bk < n_gblocks; ++bk) {
+      std::array<double, 6> acc{};
+      for (index_t i = bk * kGrainBlock; i < std::min(n, (bk + 1) * kGrainBlock); ++i) {
+        Vec3 f = Vec3::Zero(), tq = Vec3::Zero();
+        for (index_t p = list.first_offset[i]; p < list.first_offset[i + 1]; ++p) {
+          if (!touching[p]) continue;
+          f -= pair_load[p].force;
+          tq += pair_load[p].torque_i;
+        }
+        for (index_t q = list.second_offset[i]; q < list.second_offset[i + 1]; ++q) {
+          const index_t p = list.second_pairs[q];
+          if (!touching[p]) continue;
+          f += pair_load[p].force;
+          tq += pair_load[p].torque_j;
+        }
+        force[i] = f;
+        torque[i] = tq;
+        if (kick) {
+          v[i] += (0.5 * kick_dt / mass[i]) * f;
+          w[i] += (0.5 * kick_dt / inertia[i]) * tq;
+          add_kinetic(acc, i);
+        }
       }
-      for (index_t q = list.second_offset[i]; q < list.second_offset[i + 1]; ++q) {
-        const index_t p = list.second_pairs[q];
-        if (!touching[p]) continue;
-        f += pair_load[p].force;
-        t += pair_load[p].torque_j;
-      }
-      force[i] = f;
-      torque[i] = t;
+      if (kick) kinetic[bk] = acc;
     }
+    if (kick) set_kinetic_stress(kinetic);
   }
 
+
   // sum m v' v'^T / V over fixed blocks of grains, added in block order.
-  void update_kinetic_stress() {
-    const index_t n = size();
-    constexpr index_t block = 4096;
-    const index_t n_blocks = (n + block - 1) / block;
-    std::vector<std::array<double, 6>> partial(n_blocks);
-#pragma omp parallel for schedule(static)
-    for (index_t bk = 0; bk < n_blocks; ++bk) {
-      std::array<double, 6> acc{};
-      for (index_t i = bk * block; i < std::min(n, (bk + 1) * block); ++i) {
-        const Vec3 mv = mass[i] * v[i];
-        acc[0] += mv(0) * v[i](0);
-        acc[1] += mv(1) * v[i](1);
-        acc[2] += mv(2) * v[i](2);
-        acc[3] += mv(0) * v[i](1);
-        acc[4] += mv(0) * v[i](2);
-        acc[5] += mv(1) * v[i](2);
-      }
-      partial[bk] = acc;
-    }
+  static constexpr index_t kGrainBlock = 256;
+
+  void add_kinetic(std::array<double, 6>& acc, index_t i) const {
+    const Vec3 mv = mass[i] * v[i];
+    acc[0] += mv(0) * v[i](0);
+    acc[1] += mv(1) * v[i](1);
+    acc[2] += mv(2) * v[i](2);
+    acc[3] += mv(0) * v[i](1);
+    acc[4] += mv(0) * v[i](2);
+    acc[5] += mv(1) * v[i](2);
+  }
+
+  void set_kinetic_stress(const std::vector<std::array<double, 6>>& partial) {
     std::array<double, 6> total{};
     for (const auto& a : partial)
       for (int k = 0; k < 6; ++k) total[k] += a[k];
@@ -225,6 +236,19 @@ class System {
     Mat3& k = measures.kinetic_stress;
     k << total[0], total[3], total[4], total[3], total[1], total[5], total[4], total[5], total[2];
     k *= inv_v;
+  }
+
+  void update_kinetic_stress() {
+    const index_t n = size();
+    const index_t n_blocks = (n + kGrainBlock - 1) / kGrainBlock;
+    std::vector<std::array<double, 6>> partial(n_blocks);
+#pragma omp parallel for schedule(static)
+    for (index_t bk = 0; bk < n_blocks; ++bk) {
+      std::array<double, 6> acc{};
+      for (index_t i = bk * kGrainBlock; i < std::min(n, (bk + 1) * kGrainBlock); ++i) add_kinetic(acc, i);
+      partial[bk] = acc;
+    }
+    set_kinetic_stress(partial);
   }
 
   Mat3 stress() const { return measures.contact_stress + measures.kinetic_stress; }
@@ -286,13 +310,7 @@ class System {
       for (int a = 0; a < 3; ++a)  // Ldot/L = -eps_dot exactly at the new length
         if (control.mode[a] == AxisControl::strain_rate) cell.rate(a) = -control.strain_rate(a) * cell.length(a);
       if (!have_list || list.needs_rebuild(d2max, cell)) rebuild();
-      compute_forces(dt, true, step + 1 == n_steps);
-#pragma omp parallel for schedule(static)
-      for (index_t i = 0; i < n; ++i) {
-        v[i] += (0.5 * dt / mass[i]) * force[i];
-        w[i] += (0.5 * dt / inertia[i]) * torque[i];
-      }
-      update_kinetic_stress();
+      compute_forces(dt, true, step + 1 == n_steps, dt);   // forces, then the second half kick
       time += dt;
       ++steps;
       if (!cell.length.allFinite() || !std::isfinite(measures.contact_stress.sum())) return false;
