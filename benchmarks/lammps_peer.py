@@ -164,13 +164,9 @@ ZETA_MAX = math.sqrt(5.0 / 6.0)
 # double keeps ln(e) finite (ln(0) would give NaN inside LAMMPS).
 _E_MIN = sys.float_info.min
 
-# Hertz contact time t_c = C (m_eff^2 / (k^2 v))^(1/5) for F = k h^{3/2}:
-# t_c = 2 (h_max / v) * int_0^1 (1 - x^{5/2})^{-1/2} dx and
-# h_max = (5 m_eff v^2 / (4 k))^{2/5} give C = 2 B(2/5, 1/2) / (5/2) * (5/4)^{2/5}
-# = 3.2181.  The often quoted 2.868 is the same time written with
-# k' = E_eff sqrt(R_eff) (F = (4/3) k' h^{3/2}); with k it is 12 % short.
-_HERTZ_TIME_FACTOR = (2.0 * math.gamma(0.4) * math.gamma(0.5) / (2.5 * math.gamma(0.9))
-                      * 1.25 ** 0.4)
+# The often quoted Hertz time 2.868 (m_eff^2 / (k^2 v))^(1/5) is written with
+# k' = E_eff sqrt(R_eff) (F = (4/3) k' h^{3/2}); fed with k of F = k h^{3/2} it is 12 % short
+# (the exact factor for k is 3.2181).
 _HERTZ_TIME_FACTOR_EK = 2.868  # with k' = E_eff sqrt(R_eff)
 
 
@@ -374,28 +370,22 @@ def sphere_mass(radius: float, density: float) -> float:
     return 4.0 / 3.0 * math.pi * radius ** 3 * density
 
 
-def hertz_constant(radius1: float, radius2: float, E: float, nu: float) -> float:
-    """k in F = k h^{3/2}: (4/3) E/(2(1-nu^2)) sqrt(R_eff)."""
-    r_eff = radius1 * radius2 / (radius1 + radius2)
-    return 4.0 / 3.0 * E / (2.0 * (1.0 - nu * nu)) * math.sqrt(r_eff)
-
-
 def hertz_impact(radius1, radius2, density, E, nu, velocity_normal) -> dict:
-    """Undamped Hertz impact: contact time, maximum overlap and force.
+    """Undamped Hertz impact: contact time, maximum overlap and force (grainlab.dem.hertz_collision).
 
     ``contact_time`` is exact for F = k h^{3/2}; ``contact_time_2868`` is
     2.868 (m_eff^2/(k^2 v))^{1/5}, i.e. the 2.868 formula fed with k instead
     of E_eff sqrt(R_eff) (12 % shorter, kept only to show the difference).
     """
-    m1, m2 = sphere_mass(radius1, density), sphere_mass(radius2, density)
-    m_eff = m1 * m2 / (m1 + m2)
-    k = hertz_constant(radius1, radius2, E, nu)
-    h_max = (5.0 * m_eff * velocity_normal ** 2 / (4.0 * k)) ** 0.4
+    from grainlab.dem import Material, hertz_collision
+
+    h = hertz_collision(Material(E=E, nu=nu, density=density), radius1, radius2, velocity_normal)
+    k, m_eff = h.stiffness_coefficient, h.reduced_mass
     return {
-        "contact_time": _HERTZ_TIME_FACTOR * (m_eff ** 2 / (k ** 2 * velocity_normal)) ** 0.2,
+        "contact_time": h.duration,
         "contact_time_2868": _HERTZ_TIME_FACTOR_EK * (m_eff ** 2 / (k ** 2 * velocity_normal)) ** 0.2,
-        "max_overlap": h_max,
-        "max_force": k * h_max ** 1.5,
+        "max_overlap": h.max_overlap,
+        "max_force": h.max_force,
         "k": k,
         "m_eff": m_eff,
     }

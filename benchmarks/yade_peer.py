@@ -591,25 +591,13 @@ def dense_packing_throughput(positions, radii, box_lengths, density, E, nu, mu, 
 # Two-sphere impact (normal law check)
 # ---------------------------------------------------------------------------
 
-def sphere_mass(radius: float, density: float) -> float:
-    return 4.0 / 3.0 * math.pi * radius ** 3 * density
-
-
 def hertz_impact(radius1, radius2, density, E, nu, velocity) -> dict:
-    """Undamped Hertz impact for F = k h^{3/2}, k = E/(1-nu^2) sqrt(d)/3, d = 4 R1 R2/(R1+R2).
+    """Undamped Hertz impact for F = k h^{3/2}, k = E/(1-nu^2) sqrt(d)/3 (grainlab.dem.hertz_collision)."""
+    from grainlab.dem import Material, hertz_collision
 
-    Energy balance (1/2) m v^2 = (2/5) k h_max^{5/2} gives h_max = (5 m v^2 / (4 k))^{2/5} and
-    F_max = k h_max^{3/2}.  The contact lasts t_c = 2 (h_max/v) int_0^1 (1 - x^{5/2})^{-1/2} dx
-    = (4/5) B(2/5, 1/2) h_max / v.
-    """
-    m1, m2 = sphere_mass(radius1, density), sphere_mass(radius2, density)
-    m_eff = m1 * m2 / (m1 + m2)
-    d = 4.0 * radius1 * radius2 / (radius1 + radius2)
-    k = E / (1.0 - nu * nu) * math.sqrt(d) / 3.0
-    h_max = (5.0 * m_eff * velocity ** 2 / (4.0 * k)) ** 0.4
-    beta = math.gamma(0.4) * math.gamma(0.5) / math.gamma(0.9)
-    return {"k": k, "m_eff": m_eff, "max_overlap": h_max, "max_force": k * h_max ** 1.5,
-            "contact_time": 0.8 * beta * h_max / velocity}
+    h = hertz_collision(Material(E=E, nu=nu, density=density), radius1, radius2, velocity)
+    return {"k": h.stiffness_coefficient, "m_eff": h.reduced_mass, "max_overlap": h.max_overlap,
+            "max_force": h.max_force, "contact_time": h.duration}
 
 
 def two_sphere_impact(radius1, radius2, density, E, nu, mu, velocity, *, dt=None,
