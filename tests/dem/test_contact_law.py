@@ -180,11 +180,16 @@ def test_closed_load_cycle_returns_no_work():
     assert work + elastic_now - 0.4 * fn0 * 1e-6 <= 1e-6 * 0.4 * fn0 * 1e-6
 
 
-def test_objectivity_rigid_rotation_of_a_loaded_pair():
+def sheared_pair():
+    """A loaded pair (h = 1e-6 m) sheared elastically by 1e-9 m along y: (material, sim, F_T)."""
     mat, sim = loaded_pair(mu=10.0)
     sim.set_velocities([[0, 0, 0], [0, 1e-9 / 100e-6, 0]])
     sim.run(steps=100)
-    ft0 = tangential(sim).copy()
+    return mat, sim, tangential(sim).copy()
+
+
+def test_objectivity_rigid_rotation_of_a_loaded_pair():
+    mat, sim, ft0 = sheared_pair()
     fn0 = sim.contacts()["normal_force"][0]
     # rotate the pair rigidly by 90 degrees about z through its centre: exact chords per step
     c = 0.5 * (sim.positions[0] + sim.positions[1])
@@ -205,10 +210,7 @@ def test_objectivity_rigid_rotation_of_a_loaded_pair():
 
 
 def test_objectivity_twist_about_the_normal():
-    mat, sim = loaded_pair(mu=10.0)
-    sim.set_velocities([[0, 0, 0], [0, 1e-9 / 100e-6, 0]])
-    sim.run(steps=100)
-    ft0 = tangential(sim).copy()
+    mat, sim, ft0 = sheared_pair()
     # Both grains spin about the contact normal (the exact branch direction: the pair was sheared,
     # so it is tilted by u / 2R from x): a rigid twist, no slip, the stored force turns with it.
     n = sim.contacts()["branch"][0]
