@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "grainlab/dem/stiffness.hpp"
 #include "grainlab/dem/system.hpp"
 
 namespace py = pybind11;
@@ -72,6 +73,13 @@ Mat3 to_mat3(const carray<double>& a, const char* name) {
 
 using HMSystem = System<HertzMindlin>;
 
+template <class T>
+py::array_t<T> to_numpy(std::vector<T>&& v) {
+  auto* heap = new std::vector<T>(std::move(v));
+  py::capsule owner(heap, [](void* p) { delete static_cast<std::vector<T>*>(p); });
+  return py::array_t<T>({static_cast<py::ssize_t>(heap->size())}, {sizeof(T)}, heap->data(), owner);
+}
+
 // Arrays of the listed pairs, optionally only those in contact.
 py::dict pair_arrays(const HMSystem& sys, bool contacts_only) {
   std::vector<index_t> keep;
@@ -116,6 +124,38 @@ py::dict pair_arrays(const HMSystem& sys, bool contacts_only) {
 }  // namespace
 
 void bind_dem(py::module_& m) {
+  m.def(
+      "assemble_stiffness",
+      [](index_t n_grains, const carray<std::int64_t>& first, const carray<std::int64_t>& second,
+         const carray<double>& normal, const carray<double>& branch, const carray<double>& lever_first,
+         const carray<double>& lever_second, const carray<double>& kn, const carray<double>& kt,
+         const carray<double>& geometric) {
+        const index_t nc = first.size();
+        if (second.size() != nc) throw std::invalid_argument("first and second must have the same length");
+        StiffnessNetwork net;
+        net.n_grains = n_grains;
+        net.first.assign(first.data(), first.data() + nc);
+        net.second.assign(second.data(), second.data() + nc);
+        net.normal = to_vec3(normal, nc, "normal");
+        net.branch = to_vec3(branch, nc, "branch");
+        net.lever_first = to_vector(lever_first, nc, "lever_first");
+        net.lever_second = to_vector(lever_second, nc, "lever_second");
+        net.kn = to_vector(kn, nc, "kn");
+        net.kt = to_vector(kt, nc, "kt");
+        net.geometric = to_vector(geometric, nc, "geometric");
+        CsrMatrix csr;
+        {
+          py::gil_scoped_release release;
+          csr = assemble_stiffness(net);
+        }
+        return py::make_tuple(to_numpy(std::move(csr.indptr)), to_numpy(std::move(csr.indices)),
+                              to_numpy(std::move(csr.data)));
+      },
+      py::arg("n_grains"), py::arg("first"), py::arg("second"), py::arg("normal"), py::arg("branch"),
+      py::arg("lever_first"), py::arg("lever_second"), py::arg("kn"), py::arg("kt"), py::arg("geometric"),
+      "Stiffness matrix K = G^T Kc G (thesis A.6) of a contact network as CSR arrays "
+      "(indptr, indices, data), dimension 6 n + 6; see grainlab/dem/stiffness.hpp.");
+
   py::enum_<AxisControl>(m, "AxisControl")
       .value("fixed", AxisControl::fixed)
       .value("strain_rate", AxisControl::strain_rate)
