@@ -3,17 +3,28 @@
 * :mod:`~grainlab.dem.material` -- the contact law's parameters, restitution <-> damping.
 * :mod:`~grainlab.dem.packing` -- sphere packings, diameters (4.1), granular gases, FCC crystals.
 * :mod:`~grainlab.dem.simulation` -- time stepping, strain/stress control, equilibrium, restart.
+* :mod:`~grainlab.dem.network` -- the force-carrying contact network, rattlers.
+* :mod:`~grainlab.dem.elasticity` -- stiffness matrix (A.6), elastic moduli (5.7), Voigt/Reuss
+  estimates, DEM probes of the quasi-elastic range (sec. 4.5, ch. 5).
 
-The kernels (neighbour lists, contact loop, integrator) are C++/OpenMP in
+The kernels (neighbour lists, contact loop, integrator, stiffness assembly) are C++/OpenMP in
 ``cpp/include/grainlab/dem``; this package validates inputs and drives them.
 """
 from .material import (GLASS, HertzCollision, Material, damping_from_restitution, hertz_collision,
                        restitution_from_damping)
 from .packing import MAX_INPUT_OVERLAP, ContactHistory, Packing, fcc_packing, granular_gas, sample_diameters
 from .simulation import EQUILIBRIUM_TOLERANCES, EquilibriumReport, Simulation, SimulationError
+from .network import ContactNetwork, contact_network, find_rattlers
+from .elasticity import (ElasticModuli, FloppyModeError, NotInEquilibriumError, StiffnessMatrix, elastic_moduli,
+                         elastic_strain_integral, probe_response, quasi_elastic_range, reuss_estimate,
+                         stiffness_matrix, transversely_isotropic, voigt_estimates)
 
 __all__ = [
     "Material", "GLASS", "HertzCollision", "hertz_collision", "restitution_from_damping", "damping_from_restitution",
     "Packing", "ContactHistory", "fcc_packing", "granular_gas", "sample_diameters", "MAX_INPUT_OVERLAP",
     "Simulation", "SimulationError", "EquilibriumReport", "EQUILIBRIUM_TOLERANCES",
+    "ContactNetwork", "contact_network", "find_rattlers",
+    "StiffnessMatrix", "stiffness_matrix", "ElasticModuli", "elastic_moduli", "transversely_isotropic",
+    "voigt_estimates", "reuss_estimate", "probe_response", "quasi_elastic_range", "elastic_strain_integral",
+    "NotInEquilibriumError", "FloppyModeError",
 ]

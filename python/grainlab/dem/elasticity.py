@@ -665,34 +665,59 @@ def reuss_estimate(k: StiffnessMatrix) -> ReussEstimate:
 class ProbeResponse:
     """Stress response of the full DEM to an axial strain increment (fixed lateral lengths)."""
 
-    strain: float
+    strain: float                    # the strain applied, 1 - L / L0 (as requested to the time-step rule)
     stress_increment: np.ndarray     # sigma(probed) - sigma(reference), 3x3, Pa
     steps: int
     converged: bool
 
 
 def probe_response(state, material: Material | None = None, strain: float = 1e-7, *, axis: int = 0,
-                   max_steps: int = 200_000, chunk: int = 2000, tolerance: float = 1e-4) -> ProbeResponse:
-    """Apply d eps = ``strain`` (compression > 0) to ``axis`` at once (affinely) and relax the
-    full DEM at fixed cell; return sigma(probed) - sigma(unprobed) at the same step.
+                   friction: float | None = None, ramp: int = 1000, max_steps: int = 400_000, chunk: int = 2000,
+                   tolerance: float = 1e-4) -> ProbeResponse:
+    """Apply d eps = ``strain`` (compression > 0) to ``axis`` at a constant rate over ``ramp``
+    steps, then relax the full DEM at fixed cell; return sigma(probed) - sigma(unprobed) at
+    the same step.
 
-    The probed and the unprobed copies run in lockstep with the same time step, so any residual
-    motion of the reference state cancels in the difference (which is then linear response);
-    stops when the difference changes by less than ``tolerance`` (relative) over three chunks.
+    Both copies are exact clones of the state (saved and reloaded, so the unprobed one continues
+    the original trajectory bit for bit) run in lockstep, so residual motion of the reference
+    cancels in the difference; stops when it changes by less than ``tolerance`` (relative)
+    over three chunks.  ``friction``: Coulomb coefficient during the probe (default: the
+    material's); a huge value (e.g. 1e6) gives the response of the contact network without
+    sliding, the hypothesis of the stiffness matrix (thesis Fig. 4.16, mu = infinity).
     """
+    import tempfile
+    from pathlib import Path
+
     from .simulation import Simulation
 
     sim = _as_simulation(state, material)
     if not (abs(strain) < 0.1 and strain != 0 and math.isfinite(strain)):
         raise ValueError(f"strain must be a small non-zero increment, got {strain!r}")
-    base = sim.packing()
-    probed = base.copy()
-    probed.cell = base.cell.copy()
-    probed.cell[axis] *= 1.0 - strain
-    probed.positions = base.positions.copy()
-    probed.positions[:, axis] *= 1.0 - strain
-    runs = [Simulation(p, sim.material, time_step=sim.dt, skin=sim.skin, progress=False) for p in (base, probed)]
-    history, steps, converged = [], 0, False
+    if axis not in (0, 1, 2):
+        raise ValueError(f"axis must be 0, 1 or 2, got {axis!r}")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "state.h5"
+        sim.save(path)
+        runs = [Simulation.load(path, progress=False) for _ in range(2)]
+    for r in runs:
+        r._set_control(modes=["fixed"] * 3, strain_rate=[0.0] * 3)
+        r._core.cell_rate = np.zeros(3)
+        if friction is not None:
+            r.friction = friction
+    # The strain is applied at a constant rate over `ramp` steps, not as a jump: the
+    # tangential springs integrate relative velocities (the affine part eps_dot o r included),
+    # so a jump of the cell would move the grains without loading their tangential springs.
+    rates = [0.0] * 3
+    rates[axis] = -math.log1p(-strain) / (ramp * runs[1].dt)
+    modes = ["fixed"] * 3
+    modes[axis] = "strain_rate"
+    runs[1]._set_control(modes=modes, strain_rate=rates)
+    for r in runs:
+        r.run(steps=ramp)
+    runs[1]._set_control(modes=["fixed"] * 3, strain_rate=[0.0] * 3)
+    runs[1]._core.cell_rate = np.zeros(3)
+    applied = 1.0 - runs[1].cell[axis] / runs[0].cell[axis]    # exact, whatever the time-step updates
+    history, steps, converged = [], ramp, False
     while steps < max_steps:
         for r in runs:
             r.run(steps=chunk)
@@ -705,7 +730,7 @@ def probe_response(state, material: Material | None = None, strain: float = 1e-7
                 break
     if not converged:
         warnings.warn(f"probe_response: not converged after {steps} steps", RuntimeWarning, stacklevel=2)
-    return ProbeResponse(float(strain), history[-1], steps, converged)
+    return ProbeResponse(float(applied), history[-1], steps, converged)
 
 
 @dataclass
