@@ -267,6 +267,36 @@ def test_dem_probe_without_sliding_matches_a_mobilised_packing(frictional):
     assert abs(axial) < 0.01 and abs(lateral) < 0.01
 
 
+def test_quasi_elastic_range_tool(unmobilised):
+    """Fig. 4.13's 5 % criterion: the unmobilised pack responds elastically at 1e-7 and 1e-6
+    (|error| < 1 % at both, so the range reaches the largest increment tried)."""
+    qe = dem.quasi_elastic_range(unmobilised, strains=[1e-7, 1e-6])
+    assert np.all(np.abs(qe.axial_error) < 0.01) and np.all(np.abs(qe.lateral_error) < 0.01)
+    assert qe.axial_range == pytest.approx(1e-6, rel=1e-3) and qe.lateral_range == pytest.approx(1e-6, rel=1e-3)
+
+
+def test_rattlers_change_nothing(unmobilised):
+    """Deleting the rattlers from the packing leaves the same network and the same moduli."""
+    full = el.elastic_moduli(unmobilised, verify=False)
+    rattlers = full.stiffness.rattlers
+    assert rattlers.size > 0
+    keep = np.setdiff1d(np.arange(unmobilised.n), rattlers)
+    p = unmobilised.packing(with_contacts=False)
+    c = unmobilised.packing().contacts
+    new_index = np.full(unmobilised.n, -1)
+    new_index[keep] = np.arange(keep.size)
+    pairs = np.isin(c.i, keep) & np.isin(c.j, keep)
+    sub = dem.ContactHistory(new_index[c.i[pairs]], new_index[c.j[pairs]], c.tangential_force[pairs],
+                             c.history_normal[pairs], c.tangential_stiffness[pairs], np.asarray(c.reference)[keep],
+                             c.reference_length, c.builds)
+    stripped = dem.Packing(p.positions[keep], p.radii[keep], p.cell, p.velocities[keep], p.spins[keep], d1=p.d1,
+                           contacts=sub)
+    mod = el.elastic_moduli(stripped, unmobilised.material, verify=False, require_equilibrium=False)
+    assert mod.stiffness.rattlers.size == 0 and mod.stiffness.grains.size == full.stiffness.grains.size
+    assert np.max(np.abs(mod.C - full.C)) / np.max(np.abs(full.C)) < 1e-8
+    assert full.rattler_fraction == pytest.approx(rattlers.size / unmobilised.n)
+
+
 def test_transverse_isotropy_of_an_isotropic_tensor():
     lam, mu = 3.0e8, 1.2e8
     c = np.zeros((6, 6))

@@ -456,7 +456,7 @@ def _diagnose_floppy(a: sp.csr_matrix, dof_grain: np.ndarray, factor_cls, label:
         return FloppyModeError(f"{label} is singular (floppy modes); the mode analysis failed ({err})")
     modes = []
     for q in np.argsort(-w):
-        if 1.0 / w[q] - shift > 1e-7:
+        if 1.0 / w[q] - shift > 1e-10:   # softest genuine mode of the 4000-grain pack: 3e-7
             break
         amp = np.bincount(np.maximum(dof_grain, 0), weights=v[:, q] ** 2 * (dof_grain >= 0))
         modes.append(np.flatnonzero(amp > 1e-6 * amp.max()).tolist())
