@@ -80,30 +80,38 @@ print(f"strain- vs stress-imposed: {mod.agreement:.1e}; symmetry error {mod.symm
     md(r"""
 ## 2. Moduli along an oedometric loading path
 
-A granular gas compressed isotropically to 10 kPa with $\mu = 0.3$, then loaded oedometrically
-(stress control on $\sigma_1$, $L_2$ and $L_3$ fixed) to the thesis's stops
-$\sigma_1 = 10\,\mathrm{kPa}\times10^{k/2}$, equilibrated at each stop (sec. 4.3 criteria) and
-recorded.  Each recorded state gives its moduli.
+A DHi-type sample: a granular gas compressed isotropically to 10 kPa without friction, then
+$\mu = 0.3$ switched on and equilibrated (sec. 4.3 criteria).  It is then loaded
+oedometrically (stress control on $\sigma_1$, $L_2$ and $L_3$ fixed) to the thesis's stops
+$\sigma_1 = 10\,\mathrm{kPa}\times10^{k/2}$, equilibrated and recorded at each.  The loading
+here runs at $I \le 10^{-2}$, up to 31.6 MPa, to keep the notebook short (the thesis's program, $I = 10^{-5}$,
+is the oedometer campaigns' job).  At small size the first state is the stored 200-grain
+packing of the test suite (`tests/data/make_packings.py` made it the same way).
 """),
     code(r"""
+import warnings
 states = sorted(glob.glob(os.path.join(os.environ.get("GRAINLAB_OEDOMETER_STATES", "/nonexistent"), "*.h5")))
 t0 = time.perf_counter()
 if states:
     series = [dem.Simulation.load(p) for p in states]
 else:
-    n = 200 if SMALL else 500
-    stops = 10e3 * 10 ** (np.arange(0, 3 if SMALL else 7) / 2)
-    gas = dem.granular_gas(n, 0.45, 1e-3, seed=3)
-    sim = dem.Simulation(gas, glass, progress=False)
-    series = []
-    for k, s1 in enumerate(stops):
-        if k == 0:
-            report = sim.compress(s1, "isotropic", inertial_number=1e-2, max_steps=3_000_000)
-        else:
-            report = sim.compress(s1, "oedometric", inertial_number=1e-2, max_steps=3_000_000)
+    if SMALL:
+        sim = dem.Simulation.load("../tests/data/frictionless_then_frictional_200.h5")
+    else:
+        gas = dem.granular_gas(500, 0.45, 1e-3, seed=3)
+        sim = dem.Simulation(gas, glass.replace(mu=0.0), progress=False)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)   # the mu = 0 stage need not converge fully
+            print("mu = 0 stage:", sim.compress(1e4, "isotropic", inertial_number=1e-2, max_steps=1_000_000))
+        sim.friction = 0.3
+        print("mu = 0.3:", sim.equilibrate(max_steps=3_000_000))
+    series = [dem.Simulation(sim.packing(), glass, progress=False)]
+    for k in range(1, 8):
+        s1 = 10e3 * 10 ** (k / 2)
+        report = sim.compress(s1, "oedometric", inertial_number=1e-2, max_steps=3_000_000)
         print(f"sigma1 = {s1:9.4g} Pa: {report}")
         series.append(dem.Simulation(sim.packing(), glass, progress=False))
-print(f"{len(series)} states ({time.perf_counter() - t0:.0f} s)")
+print(f"{len(series)} states, {series[0].n} grains ({time.perf_counter() - t0:.0f} s)")
 """),
     code(r"""
 rows = []
@@ -201,10 +209,13 @@ plt.tight_layout(); plt.show()
 From an equilibrated state, the axial length is shortened at once by $\Delta\varepsilon_1$
 (affinely) and the full DEM relaxes at fixed cell; the stress change is compared with
 $C_{11}\Delta\varepsilon_1$ and $C_{12}\Delta\varepsilon_1$ (4.19).  The quasi-elastic range is
-the largest increment for which both agree within 5 %.
+the largest increment for which both agree within 5 %.  The probe is run on the first state,
+whose tangential forces grew from zero; states compressed with friction carry many contacts at
+the Coulomb limit and creep under any perturbation (anelastic, sec. 4.5) until a long
+stabilisation removes the full mobilisation.
 """),
     code(r"""
-state = series[-1]
+state = series[0]
 strains = np.array([1e-7, 1e-6]) if SMALL else np.logspace(-7, -4, 7)
 t0 = time.perf_counter()
 qe = dem.quasi_elastic_range(state, strains=strains)
@@ -229,7 +240,7 @@ elastic strain is of the same order but smaller).
 """),
     code(r"""
 if len(t["sigma1"]) >= 3:
-    stops = slice(1, None)          # the oedometric stops (the first state is isotropic)
+    stops = slice(1, None)          # the oedometric stops (the first state is isotropically assembled)
     eps_el = dem.elastic_strain_integral(t["sigma1"][stops], t["C11"][stops])
     lengths = np.array([s.cell[0] for s in series])[stops]
     eps_dem = np.log(lengths[0] / lengths[-1])
@@ -240,4 +251,5 @@ if len(t["sigma1"]) >= 3:
 
 
 if __name__ == "__main__":
-    main(NOTEBOOK, CELLS)
+    # the full-size loading path (500 grains, 7 stops) takes longer than the default 10 min cell limit
+    raise SystemExit(main(CELLS, NOTEBOOK, __doc__, cell_timeout=7200))

@@ -47,15 +47,15 @@ def kernel_env() -> dict:
     return env
 
 
-def execute(nb: nbformat.NotebookNode) -> None:
+def execute(nb: nbformat.NotebookNode, timeout: int = 600) -> None:
     from nbclient import NotebookClient
 
-    client = NotebookClient(nb, timeout=600, kernel_name="python3", record_timing=False,
+    client = NotebookClient(nb, timeout=timeout, kernel_name="python3", record_timing=False,
                             resources={"metadata": {"path": str(HERE)}})
     client.execute(env=kernel_env())
 
 
-def main(cells, notebook: Path, description: str, argv=None) -> int:
+def main(cells, notebook: Path, description: str, argv=None, cell_timeout: int = 600) -> int:
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--no-execute", action="store_true", help="write the notebook without executing it")
     parser.add_argument("-o", "--output", type=Path, default=notebook, help="output path (default: %(default)s)")
@@ -63,7 +63,7 @@ def main(cells, notebook: Path, description: str, argv=None) -> int:
     nb = build(cells)
     if not args.no_execute:
         t = time.perf_counter()
-        execute(nb)
+        execute(nb, cell_timeout)
         print(f"executed in {time.perf_counter() - t:.1f} s")
     nbformat.validate(nb)
     nbformat.write(nb, args.output)

@@ -194,11 +194,12 @@ def stiffness_matrix(state, material: Material | None = None, *, contact_law: st
 
 
 # --------------------------------------------------------------------------- sparse solvers
-# All three factor the Jacobi-scaled K~ (unit diagonal).  Measured on a 4000-grain pack
-# (21 273 dofs, 0.67 M nonzeros; benchmarks/bench_elasticity.py): PARDISO 1.2 s, CHOLMOD 6.8 s,
-# SuperLU 16.5 s for factorisation + 6 solves.  PARDISO (MKL, METIS ordering, parallel
-# supernodal Cholesky) is the default when pypardiso is installed; CHOLMOD (SuiteSparse, through
-# cvxopt) otherwise; SuperLU (SciPy) always works.
+# All three factor the Jacobi-scaled K~ (unit diagonal).  Measured on 2 cores
+# (benchmarks/bench_elasticity.py, factorisation + 6 solves): 4 000 grains (21 273 dofs,
+# 0.67 M nonzeros) PARDISO 1.55 s, CHOLMOD 4.4 s, SuperLU 10.7 s; 13 500 grains (71 721 dofs)
+# PARDISO 6.3 s, CHOLMOD 96 s.  PARDISO (MKL, METIS ordering, parallel supernodal Cholesky)
+# is the default when pypardiso is installed; CHOLMOD (SuiteSparse, through cvxopt)
+# otherwise; SuperLU (SciPy) always works.
 class _Pardiso:
     """MKL PARDISO, real symmetric positive definite (mtype 2), through pypardiso."""
 
