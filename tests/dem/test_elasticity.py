@@ -96,6 +96,11 @@ def test_fcc_linear_law_and_voigt_formulas():
     k = el.stiffness_matrix(p, m, contact_law="linear", normal_stiffness=1e5)
     mod = el.elastic_moduli(k)
     assert np.max(np.abs(mod.C - fcc_closed_form(m, a, kn=1e5))) / mod.C[0, 0] < FCC_RTOL
+    # reduced moduli (5.34): c11 = C11 <D> / K_N = 2 (1 + alpha_T) D / a
+    assert mod.reduced()[0, 0] == pytest.approx(2 * (1 + m.kt_over_kn) * D / a, rel=FCC_RTOL)
+    # network density rho* = rho Phi (1 - x0) of (5.17), no rattler in the crystal
+    phi = p.n * np.pi / 6 * D**3 / p.volume
+    assert mod.density == pytest.approx(m.density * phi, rel=1e-14)
     # The closed forms (5.20)-(5.27) replace |r| by D and <F_N> by (5.9), both exact up to the
     # deflection: relative error O(h / D) = O(1e-4); the FCC has f_N = 1, A = 1/3, B11 = 1/6,
     # B12 = 1/12, so they must reproduce the exact crystal to a few h / D.
