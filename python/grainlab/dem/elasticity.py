@@ -36,6 +36,7 @@ import scipy.sparse.linalg as spla
 from .. import _core
 from .material import Material
 from .network import ContactNetwork, _as_simulation, contact_network, find_rattlers
+from .simulation import EQUILIBRIUM_TOLERANCES
 
 __all__ = ["StiffnessMatrix", "stiffness_matrix", "ElasticModuli", "elastic_moduli", "TransverseIsotropy",
            "transversely_isotropic", "VoigtEstimates", "voigt_estimates", "ReussEstimate", "reuss_estimate",
@@ -153,7 +154,11 @@ def stiffness_matrix(state, material: Material | None = None, *, contact_law: st
         raise ValueError(f"sliding must be 'elastic' or 'free', got {sliding!r}")
     sim = _as_simulation(state, material)
     net = contact_network(sim)
-    bad = net.dem_normal_force <= 0.0
+    # A contact whose viscous force cancels its elastic one is opening: the grains move.  Only
+    # contacts whose elastic force exceeds the equilibrium force tolerance (1e-4 F1) count; a
+    # barely touching pair (F_N ~ 0) may read zero in a static packing.
+    f1 = max(float(np.max(np.diag(net.stress))), 0.0) * sim.d1**2
+    bad = (net.dem_normal_force <= 0.0) & (net.normal_force > EQUILIBRIUM_TOLERANCES["force"] * f1)
     if bad.any() and require_equilibrium:
         pairs = ", ".join(f"({a}, {b})" for a, b in zip(net.i[bad][:5], net.j[bad][:5]))
         raise NotInEquilibriumError(
