@@ -98,6 +98,10 @@ def test_fcc_linear_law_and_voigt_formulas():
     assert np.max(np.abs(mod.C - fcc_closed_form(m, a, kn=1e5))) / mod.C[0, 0] < FCC_RTOL
     # reduced moduli (5.34): c11 = C11 <D> / K_N = 2 (1 + alpha_T) D / a
     assert mod.reduced()[0, 0] == pytest.approx(2 * (1 + m.kt_over_kn) * D / a, rel=FCC_RTOL)
+    # the linear-contact Voigt forms (5.32)-(5.33): exact up to |r| -> D, O(h / D)
+    lv = el.voigt_estimates(k)
+    assert lv.C11 == pytest.approx(mod.C[0, 0], rel=5 * STRAIN) and lv.C12 == pytest.approx(mod.C[0, 1], rel=5 * STRAIN)
+    assert lv.bulk == pytest.approx(mod.ti.bulk_modulus, rel=5 * STRAIN)
     # network density rho* = rho Phi (1 - x0) of (5.17), no rattler in the crystal
     phi = p.n * np.pi / 6 * D**3 / p.volume
     assert mod.density == pytest.approx(m.density * phi, rel=1e-14)

@@ -595,6 +595,10 @@ def voigt_estimates(k: StiffnessMatrix) -> VoigtEstimates:
     * (5.10): <K_N> carries (3 pi)^{1/3} where the text prints pi^{1/3} (the thesis reports
       (5.10) within 1 % of the contact list, which only the derived factor achieves);
     * (5.27): B^V = C0 Z(1/3) / 9 (the first line prints C0 / 3; its second line agrees with / 9).
+
+    For a ``contact_law="linear"`` matrix the linear-contact forms (5.32)-(5.33) are used:
+    C0' = 3 z Phi <D^2> K_N^L / (pi <D^3>), A'_a = <n_a^2>, B'_ab = <n_a^2 n_b^2> (no force
+    weights), B^V = C0' / 9; ``D_tilde`` is then <D^2>^(1/2) and ``mean_kn_estimate`` is K_N^L.
     """
     net = k.network
     material = k.material
@@ -606,8 +610,9 @@ def voigt_estimates(k: StiffnessMatrix) -> VoigtEstimates:
     p = float(np.trace(net.stress) / 3.0)
     e_t = material.E_tilde
     alpha = material.kt_over_kn
+    linear = k.contact_law == "linear"
     f = net.normal_force / np.mean(net.normal_force)
-    f13 = f ** (1.0 / 3.0)
+    f13 = np.ones(net.size) if linear else f ** (1.0 / 3.0)
     n2 = net.normal**2
     a = np.mean(f13[:, None] * n2, axis=0)
     b = np.einsum("c,ca,cb->ab", f13, n2, n2) / net.size
@@ -620,6 +625,12 @@ def voigt_estimates(k: StiffnessMatrix) -> VoigtEstimates:
     mean_kn_est = ((3.0 * np.pi) ** (1.0 / 3.0) * z13 / (2.0 * (z * phi) ** (1.0 / 3.0)) * mean_d3 ** (1.0 / 3.0)
                    * float(np.mean(dij ** (1.0 / 3.0))) / mean_d ** (1.0 / 3.0) * e_t ** (2.0 / 3.0) * p ** (1.0 / 3.0))
     bulk = c0 * z13 / 9.0   # (1/9) sum_ab C^V_ab = C0 <f^1/3> / 9: the second line of (5.27)
+    if linear:
+        kl = float(k.kn[0])
+        d_tilde = float(np.sqrt(np.mean(dia**2)))
+        c0 = 3.0 * z * phi / (np.pi * mean_d3) * d_tilde**2 * kl                       # (5.33)
+        diag = [c0 * ((1 - alpha) * b[q, q] + alpha * a[q]) for q in range(3)]          # (5.32)
+        bulk, mean_kn_est = c0 / 9.0, kl
     return VoigtEstimates(
         C0=c0, D_tilde=d_tilde, alpha_T=alpha, A=a, B=b, C11=diag[0], C22=diag[1], C33=diag[2],
         C12=c0 * (1 - alpha) * b[0, 1], C13=c0 * (1 - alpha) * b[0, 2], C23=c0 * (1 - alpha) * b[1, 2],
