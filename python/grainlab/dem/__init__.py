@@ -4,6 +4,8 @@
 * :mod:`~grainlab.dem.packing` -- sphere packings, diameters (4.1), granular gases, FCC crystals.
 * :mod:`~grainlab.dem.simulation` -- time stepping, strain/stress control, equilibrium, restart.
 * :mod:`~grainlab.dem.network` -- the force-carrying contact network, rattlers.
+* :mod:`~grainlab.dem.measures` -- internal-state measures: Phi, e, z, z*, x0, force moments,
+  fabric (c~2, A2, A4), force anisotropy f~2, the K0 estimate (4.17), friction mobilisation.
 * :mod:`~grainlab.dem.elasticity` -- stiffness matrix (A.6), elastic moduli (5.7), Voigt/Reuss
   estimates, DEM probes of the quasi-elastic range (sec. 4.5, ch. 5).
 
@@ -15,6 +17,7 @@ from .material import (GLASS, HertzCollision, Material, damping_from_restitution
 from .packing import MAX_INPUT_OVERLAP, ContactHistory, Packing, fcc_packing, granular_gas, sample_diameters
 from .simulation import EQUILIBRIUM_TOLERANCES, EquilibriumReport, Simulation, SimulationError
 from .network import ContactNetwork, contact_network, find_rattlers
+from .measures import InternalState, internal_state
 from .elasticity import (ElasticModuli, FloppyModeError, NotInEquilibriumError, StiffnessMatrix, elastic_moduli,
                          elastic_strain_integral, probe_response, quasi_elastic_range, reuss_estimate,
                          stiffness_matrix, transversely_isotropic, voigt_estimates)
@@ -23,7 +26,7 @@ __all__ = [
     "Material", "GLASS", "HertzCollision", "hertz_collision", "restitution_from_damping", "damping_from_restitution",
     "Packing", "ContactHistory", "fcc_packing", "granular_gas", "sample_diameters", "MAX_INPUT_OVERLAP",
     "Simulation", "SimulationError", "EquilibriumReport", "EQUILIBRIUM_TOLERANCES",
-    "ContactNetwork", "contact_network", "find_rattlers",
+    "ContactNetwork", "contact_network", "find_rattlers", "InternalState", "internal_state",
     "StiffnessMatrix", "stiffness_matrix", "ElasticModuli", "elastic_moduli", "transversely_isotropic",
     "voigt_estimates", "reuss_estimate", "probe_response", "quasi_elastic_range", "elastic_strain_integral",
     "NotInEquilibriumError", "FloppyModeError",
