@@ -201,8 +201,9 @@ def stiffness_matrix(state, material: Material | None = None, *, contact_law: st
 # --------------------------------------------------------------------------- sparse solvers
 # All three factor the Jacobi-scaled K~ (unit diagonal).  Measured on 2 cores
 # (benchmarks/bench_elasticity.py, factorisation + 6 solves): 4 000 grains (21 273 dofs,
-# 0.67 M nonzeros) PARDISO 1.55 s, CHOLMOD 4.4 s, SuperLU 10.7 s; 13 500 grains (71 721 dofs)
-# PARDISO 6.3 s, CHOLMOD 96 s.  PARDISO (MKL, METIS ordering, parallel supernodal Cholesky)
+# 0.67 M nonzeros) PARDISO 0.45-1.55 s (the shared host's speed varied 3x), CHOLMOD 3x and
+# SuperLU 7-9x slower; 13 500 grains (71 721 dofs) PARDISO 2.1-6.3 s, CHOLMOD 13-15x slower.
+# PARDISO (MKL, METIS ordering, parallel supernodal Cholesky)
 # is the default when pypardiso is installed; CHOLMOD (SuiteSparse, through cvxopt)
 # otherwise; SuperLU (SciPy) always works.
 class _Pardiso:
@@ -371,8 +372,8 @@ class ElasticModuli:
     stress: np.ndarray             # sigma (3x3, contact part), compression positive
     solid_fraction: float
     rattler_fraction: float        # x0
-    coordination: float            # z, all grains
-    coordination_nonrattler: float  # z*, rattlers removed
+    coordination: float            # z = 2 Nc / N, Nc the force-carrying network's contacts
+    coordination_nonrattler: float  # z* = z / (1 - x0)
     density: float                 # rho* = rho Phi (1 - x0)
     stiffness: StiffnessMatrix = field(repr=False)
     solver: str = ""
@@ -478,9 +479,12 @@ def elastic_moduli(state, material: Material | None = None, *, solver: str = "au
     """The 6x6 elastic moduli of an equilibrated state (5.7), checked by stress-imposed solves (5.3).
 
     ``state``: a :class:`StiffnessMatrix`, or a Simulation/Packing (then ``stiffness_options``
-    go to :func:`stiffness_matrix`).  ``solver``: ``"cholmod"`` (CHOLMOD through cvxopt,
-    the default when installed) or ``"superlu"`` (SciPy).  ``ground``: user index of the grain
-    whose translations are removed (default: the first non-rattler).
+    go to :func:`stiffness_matrix`).  ``solver``: ``"pardiso"`` (MKL through pypardiso),
+    ``"cholmod"`` (SuiteSparse through cvxopt), ``"superlu"`` (SciPy), or ``"auto"``: the first
+    of these installed.  ``verify``: also solve the stress-imposed problem (a second, independent
+    factorisation) and report ``agreement``.  ``ground``: user index of the grain whose
+    translations are removed (default: the first non-rattler).  z counts the contacts of the
+    force-carrying network (rattlers' contacts excluded), so that z* = z / (1 - x0).
     """
     timings = {}
     if isinstance(state, StiffnessMatrix):
@@ -549,8 +553,6 @@ def elastic_moduli(state, material: Material | None = None, *, solver: str = "au
         stress=net.stress, solid_fraction=phi, rattler_fraction=x0,
         coordination=2.0 * net.size / sim_n, coordination_nonrattler=2.0 * net.size / n,
         density=density, stiffness=k, solver=factor_cls.name, residual=residual, timings=timings)
-
-
 
 
 # --------------------------------------------------------------------------- estimates

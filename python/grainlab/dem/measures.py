@@ -109,8 +109,8 @@ class InternalState:
 
     solid_fraction: float          # Phi
     void_ratio: float              # e = 1/Phi - 1 (4.23)
-    coordination: float            # z, all grains
-    coordination_star: float       # z* = 2 Nc / (N (1 - x0)), rattlers removed
+    coordination: float            # z = 2 Nc / N, Nc the force-carrying (non-rattler) contacts
+    coordination_star: float       # z* = z / (1 - x0)
     rattler_fraction: float        # x0
     mean_normal_force: float       # <F_N>
     mean_normal_force_estimate: float   # (4.8)
@@ -145,7 +145,7 @@ def internal_state(state, material=None, *, axis: int = 0, min_contacts: int = 2
     kept = net.subset(~rattler[net.i] & ~rattler[net.j])
     dia = 2.0 * net.radii
     phi = float(np.sum(np.pi / 6.0 * dia**3) / net.volume)
-    z = 2.0 * net.size / net.n_grains
+    z = 2.0 * kept.size / net.n_grains          # force-carrying contacts: z* = z / (1 - x0)
     z_star = 2.0 * kept.size / max(1, int(np.sum(~rattler)))
     sigma = net.stress
     p = float(np.trace(sigma) / 3.0)
@@ -162,7 +162,7 @@ def internal_state(state, material=None, *, axis: int = 0, min_contacts: int = 2
     density, edges = np.histogram(f, bins=FORCE_PDF_BINS, density=True)
     return InternalState(
         solid_fraction=phi, void_ratio=1.0 / phi - 1.0, coordination=z, coordination_star=z_star,
-        rattler_fraction=x0, mean_normal_force=float(np.mean(net.normal_force)),
+        rattler_fraction=x0, mean_normal_force=float(np.mean(kept.normal_force)),
         mean_normal_force_estimate=float(np.pi * np.mean(dia**3) * p / (z * phi * np.mean(dia))),
         Z2=float(force_moments(kept, 2.0)), Z13=float(force_moments(kept, 1.0 / 3.0)), force_pdf=(edges, density),
         K0=float(np.mean([sigma[a, a] for a in lateral]) / sigma[axis, axis]), c2=fab["c2"], A2=fab["A2"],
