@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import grainlab.dem as dem
@@ -41,7 +42,6 @@ def frictionless_then_frictional_200(path: Path) -> None:
     t0 = time.perf_counter()
     gas = dem.granular_gas(200, 0.45, 1e-3, seed=3)
     sim = dem.Simulation(gas, dem.Material(mu=0.0), progress=False)
-    import warnings
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         first = sim.compress(1e4, "isotropic", inertial_number=1e-2, max_steps=400_000)
