@@ -123,3 +123,24 @@ def test_neighbour_anisotropy_counts_pairs_within_a_gap():
     np.testing.assert_allclose(out["z"], [0.0, 6.0, 18.0])
     assert out["c2"][1] == pytest.approx(0.0, abs=1e-14)     # axis neighbours: <n1^2> = 1/3
     assert out["c2"][2] == pytest.approx(0.0, abs=1e-14)     # + 12 face diagonals: still 1/3
+
+
+def test_fabric_histogram_of_isotropic_normals_is_flat():
+    """Uniform on the sphere: |n1| is uniform on [0, 1], density 1 in every bin (binomial
+    sd sqrt(bins / M) ~ 0.01 for 20 bins), and both Legendre fits are 1 to their own error."""
+    h = ms.fabric_histogram(isotropic_normals(np.random.default_rng(5)), bins=20)
+    assert np.max(np.abs(h["density"] - 1)) < 5 * np.sqrt(20 / M)
+    assert np.max(np.abs(h["order2"] - 1)) < 5 * 15 / 4 * SIGMA_N2 * 2
+    assert np.sum(h["density"] * np.diff(h["edges"])) == pytest.approx(1.0)
+
+
+def test_mobilisation_profile():
+    """Two contacts along e1 (u = 1): one sliding, one at half; one across (u = 0) unloaded."""
+    normals = np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0]])
+    tangential = np.array([[0, 0.3, 0], [0, 0, 0.15], [0, 0, 0]])
+    prof = ms.mobilisation_profile(network(normals, [1.0, 1.0, 1.0], tangential), 0.3, bins=2)
+    np.testing.assert_allclose(prof["mean"], [0.0, 0.75])
+    np.testing.assert_allclose(prof["sliding"], [0.0, 0.5])
+    np.testing.assert_allclose(prof["count"], [1, 2])
+    with pytest.raises(ValueError, match="mu > 0"):
+        ms.mobilisation_profile(network(normals, [1.0, 1.0, 1.0], tangential), 0.0)

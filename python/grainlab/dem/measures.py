@@ -12,8 +12,9 @@ import numpy as np
 
 from .network import ContactNetwork, find_rattlers
 
-__all__ = ["InternalState", "internal_state", "force_moments", "fabric_legendre", "force_anisotropy",
-           "k0_estimate", "mobilisation", "neighbour_anisotropy", "FORCE_PDF_BINS"]
+__all__ = ["InternalState", "internal_state", "force_moments", "fabric_legendre", "fabric_histogram",
+           "force_anisotropy", "k0_estimate", "mobilisation", "mobilisation_profile", "neighbour_anisotropy",
+           "FORCE_PDF_BINS"]
 
 FORCE_PDF_BINS = np.linspace(0.0, 5.0, 51)
 
@@ -41,6 +42,18 @@ def fabric_legendre(normals: np.ndarray, axis: int = 0) -> dict:
     a2 = 15.0 / 4.0 * (m2 - 1.0 / 3.0)
     a4 = (m4 - 1.0 / 5.0 - 8.0 / 35.0 * a2) * 315.0 / 64.0
     return {"c2": m2 - 1.0 / 3.0, "A2": a2, "A4": a4}
+
+
+def fabric_histogram(normals: np.ndarray, axis: int = 0, bins: int = 20) -> dict:
+    """Fig. 4.7: the density of u = |n_axis| on [0, 1] (``bins`` equal bins) beside the
+    Legendre representations (4.10) truncated after order 2 and order 4, at the bin centres."""
+    n = np.asarray(normals, float)
+    fab = fabric_legendre(n, axis)
+    density, edges = np.histogram(np.abs(n[:, axis]), bins=bins, range=(0.0, 1.0), density=True)
+    u = 0.5 * (edges[1:] + edges[:-1])
+    order2 = 1.0 + fab["A2"] * (3.0 * u**2 - 1.0)
+    return {"edges": edges, "density": density, "order2": order2,
+            "order4": order2 + fab["A4"] * (35.0 * u**4 - 30.0 * u**2 + 3.0), **fab}
 
 
 def force_anisotropy(network: ContactNetwork, axis: int = 0, bins: int = 10, method: str = "bins") -> float:
@@ -79,6 +92,24 @@ def mobilisation(network: ContactNetwork, mu: float) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         r = ft / (mu * network.normal_force)
     return np.where(ft == 0.0, 0.0, r)
+
+
+def mobilisation_profile(network: ContactNetwork, mu: float, axis: int = 0, bins: int = 10,
+                         nearly: float = 0.95) -> dict:
+    """Figs. 4.17-4.18: mean ||F_T|| / (mu F_N), and the fractions of sliding (at the Coulomb
+    limit to round-off) and nearly sliding (> ``nearly``) contacts, in equal bins of |n_axis|
+    (nan in an empty bin)."""
+    if not mu > 0:
+        raise ValueError(f"friction mobilisation needs mu > 0, got {mu!r}")
+    r = mobilisation(network, mu)
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    which = np.minimum(np.searchsorted(edges, np.abs(network.normal[:, axis]), side="right") - 1, bins - 1)
+    count = np.bincount(which, minlength=bins).astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.bincount(which, weights=r, minlength=bins) / count
+        sliding = np.bincount(which, weights=(r >= 1.0 - 1e-9), minlength=bins) / count
+        near = np.bincount(which, weights=(r > nearly), minlength=bins) / count
+    return {"edges": edges, "count": count, "mean": mean, "sliding": sliding, "nearly_sliding": near}
 
 
 def neighbour_anisotropy(packing, gaps, axis: int = 0, rattlers: np.ndarray | None = None) -> dict:
