@@ -28,7 +28,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -39,13 +38,9 @@ from grainlab.dem import elasticity as el  # noqa: E402
 
 
 def scaled_blocks(k: el.StiffnessMatrix):
-    """As elastic_moduli does: ground grain 0's translations, Jacobi scaling, K~ and L."""
-    g = 6 * k.grains.size
-    keep = np.arange(3, g + 6)
-    kr = (k.matrix + el._floppy_penalty(k)).tocsr()[keep][:, keep].tocsr()
-    s = 1.0 / np.sqrt(kr.diagonal())
-    ks = (sp.diags(s) @ kr @ sp.diags(s)).tocsr()
-    ng = g - 3
+    """As elastic_moduli does (grain block 0 grounded): K~, L, k scaled, and the strain scale."""
+    ks, s, _ = el._scaled_system(k, 0)
+    ng = 6 * k.grains.size - 3
     return ks[:ng, :ng].tocsc(), ks[ng:, :ng], ks[ng:, ng:].toarray(), s[ng:]
 
 

@@ -193,7 +193,7 @@ def stiffness_matrix(state, material: Material | None = None, *, contact_law: st
     dim = 6 * grains.size + 6
     matrix = sp.csr_matrix((data, indices, indptr), shape=(dim, dim))
     seconds = time.perf_counter() - t0
-    deg = np.bincount(slot[net.i], minlength=grains.size) + np.bincount(slot[net.j], minlength=grains.size)
+    deg = net.degree()[grains]
     return StiffnessMatrix(matrix, grains, np.flatnonzero(rattler), net, kn, kt, lever_i, lever_j, net.volume,
                            contact_law, sliding, prestress, grains[deg == 2], m, report, seconds)
 
@@ -474,6 +474,23 @@ def _diagnose_floppy(a: sp.csr_matrix, dof_grain: np.ndarray, factor_cls, label:
         "held by too few contacts (a packing far from equilibrium?); remove them or equilibrate the packing.")
 
 
+def _scaled_system(k: StiffnessMatrix, tie: int):
+    """The matrix actually factorised: K plus the two-contact penalties, without the three
+    translations of grain block ``tie`` (tied to the ground), Jacobi-scaled.  Returns
+    (S K S, the scale s, the kept dofs); the strain dofs stay last.
+
+    Jacobi scaling puts every dof in the units of its own stiffness (pivots ~ 1): it changes
+    nothing in exact arithmetic and keeps a Cholesky of mixed m / rad / strain units accurate."""
+    keep = np.setdiff1d(np.arange(k.n_dofs), 6 * tie + np.arange(3))
+    kr = (k.matrix + _floppy_penalty(k)).tocsr()[keep][:, keep].tocsr()
+    d = kr.diagonal()
+    if np.any(d <= 0):
+        bad = np.unique(k.dof_grain[keep][d <= 0])
+        raise FloppyModeError(f"dofs with zero stiffness (e.g. all contacts of a grain sliding): grains {bad[:20].tolist()}")
+    s = 1.0 / np.sqrt(d)
+    return (sp.diags(s) @ kr @ sp.diags(s)).tocsr(), s, keep
+
+
 def elastic_moduli(state, material: Material | None = None, *, solver: str = "auto", verify: bool = True,
                    ground: int | None = None, **stiffness_options) -> ElasticModuli:
     """The 6x6 elastic moduli of an equilibrated state (5.7), checked by stress-imposed solves (5.3).
@@ -500,17 +517,7 @@ def elastic_moduli(state, material: Material | None = None, *, solver: str = "au
     tie = 0 if ground is None else int(np.searchsorted(k.grains, ground))
     if tie >= n or k.grains[tie] != (k.grains[0] if ground is None else ground):
         raise ValueError(f"ground grain {ground} is a rattler or does not exist")
-    keep = np.setdiff1d(np.arange(g + 6), 6 * tie + np.arange(3))
-    full = (k.matrix + _floppy_penalty(k)).tocsr()
-    # Jacobi scaling: every dof in the units of its own stiffness (pivots ~ 1), which changes
-    # nothing in exact arithmetic and keeps a Cholesky of mixed m / rad / strain units accurate.
-    kr = full[keep][:, keep].tocsr()
-    d = kr.diagonal()
-    if np.any(d <= 0):
-        bad = np.unique(k.dof_grain[keep][d <= 0])
-        raise FloppyModeError(f"dofs with zero stiffness (e.g. all contacts of a grain sliding): grains {bad[:20].tolist()}")
-    s = 1.0 / np.sqrt(d)
-    ks = sp.diags(s) @ kr @ sp.diags(s)
+    ks, s, keep = _scaled_system(k, tie)
     ng = g - 3
     kt_s, l_s = ks[:ng, :ng].tocsc(), ks[ng:, :ng]
     k_s = ks[ng:, ng:].toarray()
@@ -544,14 +551,14 @@ def elastic_moduli(state, material: Material | None = None, *, solver: str = "au
         timings["stress_imposed"] = time.perf_counter() - t0
     net = k.network
     sim_n = net.n_grains
-    phi = float(np.sum(4.0 / 3.0 * np.pi * net.radii**3) / net.volume)
+    phi = net.solid_fraction()
     x0 = k.rattlers.size / sim_n
     density = k.material.density * phi * (1.0 - x0)
     return ElasticModuli(
         C=c, C_stress=c_stress, agreement=agreement,
         symmetry_error=float(np.max(np.abs(c - c.T)) / np.max(np.abs(c))),
         stress=net.stress, solid_fraction=phi, rattler_fraction=x0,
-        coordination=2.0 * net.size / sim_n, coordination_nonrattler=2.0 * net.size / n,
+        coordination=net.coordination(), coordination_nonrattler=2.0 * net.size / n,
         density=density, stiffness=k, solver=factor_cls.name, residual=residual, timings=timings)
 
 
@@ -607,8 +614,7 @@ def voigt_estimates(k: StiffnessMatrix) -> VoigtEstimates:
     radii = net.radii
     dia = 2.0 * radii
     mean_d, mean_d3 = float(np.mean(dia)), float(np.mean(dia**3))
-    z = 2.0 * net.size / net.n_grains
-    phi = float(np.sum(np.pi / 6.0 * dia**3) / net.volume)
+    z, phi = net.coordination(), net.solid_fraction()
     p = float(np.trace(net.stress) / 3.0)
     e_t = material.E_tilde
     alpha = material.kt_over_kn
@@ -671,8 +677,7 @@ def reuss_estimate(k: StiffnessMatrix) -> ReussEstimate:
     rt = ft / fn
     z53 = float(np.mean(fn ** (5.0 / 3.0) * (1.0 + rt**2 / alpha)) / np.mean(fn) ** (5.0 / 3.0))
     dia = 2.0 * net.radii
-    z = 2.0 * net.size / net.n_grains
-    phi = float(np.sum(np.pi / 6.0 * dia**3) / net.volume)
+    z, phi = net.coordination(), net.solid_fraction()
     dhat = float(np.mean(net.effective_diameter() ** (-1.0 / 3.0)))
     formula_p = (2.0 * (3.0 * np.pi / (z * phi)) ** (2.0 / 3.0) * np.mean(dia**3) ** (2.0 / 3.0) * dhat
                  / np.mean(dia) ** (5.0 / 3.0) * z53 / (material.E_tilde ** (2.0 / 3.0) * p ** (1.0 / 3.0)))

@@ -56,6 +56,13 @@ def fabric_histogram(normals: np.ndarray, axis: int = 0, bins: int = 20) -> dict
             "order4": order2 + fab["A4"] * (35.0 * u**4 - 30.0 * u**2 + 3.0), **fab}
 
 
+def _orientation_bins(u: np.ndarray, bins: int):
+    """Equal bins of u = |n_axis| on [0, 1]: (edges, bin of each contact, count per bin)."""
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    which = np.minimum(np.searchsorted(edges, u, side="right") - 1, bins - 1)
+    return edges, which, np.bincount(which, minlength=bins)
+
+
 def force_anisotropy(network: ContactNetwork, axis: int = 0, bins: int = 10, method: str = "bins") -> float:
     """f~2 (4.14): with F(u) the mean normal force of the contacts with |n_axis| = u, divided by
     <F_N>, f~2 = int_0^1 F(u) u^2 du - 1/3 (the sphere integral of an axisymmetric function,
@@ -70,9 +77,7 @@ def force_anisotropy(network: ContactNetwork, axis: int = 0, bins: int = 10, met
         return float(np.mean(f * u**2) - np.mean(u**2))
     if method != "bins":
         raise ValueError(f"method must be 'bins' or 'first_order', got {method!r}")
-    edges = np.linspace(0.0, 1.0, bins + 1)
-    which = np.minimum(np.searchsorted(edges, u, side="right") - 1, bins - 1)
-    count = np.bincount(which, minlength=bins)
+    edges, which, count = _orientation_bins(u, bins)
     if np.any(count == 0):
         raise ValueError(f"force_anisotropy: {int(np.sum(count == 0))} of {bins} orientation bins are empty; use fewer bins")
     mean_f = np.bincount(which, weights=f, minlength=bins) / count
@@ -102,9 +107,8 @@ def mobilisation_profile(network: ContactNetwork, mu: float, axis: int = 0, bins
     if not mu > 0:
         raise ValueError(f"friction mobilisation needs mu > 0, got {mu!r}")
     r = mobilisation(network, mu)
-    edges = np.linspace(0.0, 1.0, bins + 1)
-    which = np.minimum(np.searchsorted(edges, np.abs(network.normal[:, axis]), side="right") - 1, bins - 1)
-    count = np.bincount(which, minlength=bins).astype(float)
+    edges, which, count = _orientation_bins(np.abs(network.normal[:, axis]), bins)
+    count = count.astype(float)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = np.bincount(which, weights=r, minlength=bins) / count
         sliding = np.bincount(which, weights=(r >= 1.0 - 1e-9), minlength=bins) / count
@@ -175,8 +179,8 @@ def internal_state(state, material=None, *, axis: int = 0, min_contacts: int = 2
     x0 = float(np.mean(rattler))
     kept = net.subset(~rattler[net.i] & ~rattler[net.j])
     dia = 2.0 * net.radii
-    phi = float(np.sum(np.pi / 6.0 * dia**3) / net.volume)
-    z = 2.0 * kept.size / net.n_grains          # force-carrying contacts: z* = z / (1 - x0)
+    phi = net.solid_fraction()
+    z = kept.coordination()                      # force-carrying contacts: z* = z / (1 - x0)
     z_star = 2.0 * kept.size / max(1, int(np.sum(~rattler)))
     sigma = net.stress
     p = float(np.trace(sigma) / 3.0)

@@ -50,6 +50,14 @@ class ContactNetwork:
     def volume(self) -> float:
         return float(np.prod(self.cell))
 
+    def solid_fraction(self) -> float:
+        """Phi of all grains in the cell (rattlers included, overlaps neglected)."""
+        return float(np.sum(4.0 / 3.0 * np.pi * self.radii**3) / self.volume)
+
+    def coordination(self) -> float:
+        """z = 2 N_c / N over all grains of the cell, N_c the contacts of this network."""
+        return 2.0 * self.size / self.n_grains
+
     def effective_diameter(self) -> np.ndarray:
         """d_ij = 4 R_i R_j / (R_i + R_j) of (4.2)."""
         ri, rj = self.radii[self.i], self.radii[self.j]
