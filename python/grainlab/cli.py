@@ -1,5 +1,6 @@
-"""Command line: ``grainlab info``, ``grainlab demo`` (= ``grainlab ddpc demo``, the main job)
-and ``grainlab tomo demo`` (projections of the built-in sample)."""
+"""Command line: ``grainlab info``, ``grainlab demo`` (= ``grainlab ddpc demo``, the main job),
+``grainlab tomo demo`` (projections of the built-in sample) and ``grainlab oedometer run|report``
+(DEM campaigns of thesis ch. 4 on dask, and their tables and figures)."""
 from __future__ import annotations
 
 import argparse
@@ -113,6 +114,35 @@ def _ddpc_demo(args) -> int:
     return 0
 
 
+def _oedometer_run(args) -> int:
+    from grainlab.dem.campaign import Campaign
+
+    try:
+        prep = {} if args.inertial_number is None else {"inertial_number": args.inertial_number}
+        campaign = Campaign(args.dir, args.states, args.samples, args.n, args.programs, preparation=prep)
+    except ValueError as err:
+        print(f"grainlab oedometer run: {err}", file=sys.stderr)
+        return 2
+    index = campaign.run(args.scheduler, workers=args.workers, threads_per_worker=args.threads,
+                         progress=not args.quiet, log=None if args.quiet else print)
+    print(json.dumps({"campaign": str(campaign.directory), "finished_runs": len(index),
+                      "status": campaign.status()}))
+    return 0
+
+
+def _oedometer_report(args) -> int:
+    from grainlab.dem.report import table_markdown, write_report
+
+    if not os.path.exists(os.path.join(args.dir, "campaign.json")):
+        print(f"grainlab oedometer report: {args.dir} holds no campaign (no campaign.json)", file=sys.stderr)
+        return 2
+    out = write_report(args.dir, args.output)
+    if out["table"]:
+        print(table_markdown(out["table"]))
+    print(json.dumps({"files": out["files"]}))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="grainlab", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -143,6 +173,25 @@ def main(argv=None) -> int:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--overwrite", action="store_true", help="replace existing demo files")
     t.set_defaults(func=_demo)
+    p = sub.add_parser("oedometer", help="DEM oedometer campaigns (thesis ch. 4)")
+    oed_sub = p.add_subparsers(dest="oedometer_command", required=True)
+    r = oed_sub.add_parser("run", help="prepare initial states and run loading programs on dask (resumable)")
+    r.add_argument("--states", default="DHi,DHo,DLi,DLo,LLi,LLo", help="comma-separated initial states")
+    r.add_argument("--samples", type=int, default=3, help="samples (seeds 0..K-1) per state (default 3)")
+    r.add_argument("--n", type=int, default=4000, help="grains per sample (default 4000)")
+    r.add_argument("--programs", default="cycle",
+                   help="comma-separated loading programs: loading, cycle, cycle:316.2kPa, repeat:316.2kPa:3 ...")
+    r.add_argument("--dir", default="oedometer-campaign", help="campaign directory (default oedometer-campaign)")
+    r.add_argument("--scheduler", default=None, help="dask scheduler address (default: a LocalCluster)")
+    r.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes (default: cores)")
+    r.add_argument("--threads", type=int, default=1, help="OpenMP threads per worker (default 1)")
+    r.add_argument("--inertial-number", type=float, default=None, help="preparation I_max (default 1e-3)")
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(func=_oedometer_run)
+    r = oed_sub.add_parser("report", help="Table 4.1 and the chapter-4 figures (PNG) of a campaign")
+    r.add_argument("--dir", default="oedometer-campaign", help="campaign directory")
+    r.add_argument("--output", default=None, help="report folder (default DIR/report)")
+    r.set_defaults(func=_oedometer_report)
     args = parser.parse_args(argv)
     return args.func(args)
 

@@ -85,7 +85,31 @@ def test_force_moments_and_k0_estimate():
     assert z[0] == pytest.approx(np.mean(forces**2) / 3.0**2)
     assert z[1] == pytest.approx(np.mean(forces ** (1 / 3)) / 3.0 ** (1 / 3))
     assert ms.k0_estimate(0.0, 0.0) == 1.0
-    assert ms.k0_estimate(0.05, 0.05) == pytest.approx((2 - 0.3) / (2 + 0.3))
+
+
+@pytest.mark.parametrize("a2, b", [(0.2, 0.0), (0.0, 0.3), (0.25, 0.2), (-0.15, 0.1)])
+def test_k0_estimate_against_the_summed_normal_force_stress(a2, b):
+    """(4.16)-(4.17) against the stress summed over the contacts (equal lengths, normal forces):
+    a contact density 1 + a2 (3u^2 - 1) (rejection sampling) and forces 1 + b (3u^2 - 1).  With
+    the first-order f~2 the estimate is exact for such a network, so it must match the summed
+    ratio to round-off; with the binned (4.14) f~2 it differs by the neglected c~2 x f~2 term."""
+    rng = np.random.default_rng(5)
+    n = isotropic_normals(rng, 4 * M)
+    u = np.abs(n[:, 0])
+    density = 1.0 + a2 * (3.0 * u**2 - 1.0)
+    n = n[rng.random(n.shape[0]) * density.max() < density]
+    u = np.abs(n[:, 0])
+    forces = 1.0 + b * (3.0 * u**2 - 1.0)
+    sigma = np.einsum("c,ca,cb->ab", forces, n, n)
+    k0 = 0.5 * (sigma[1, 1] + sigma[2, 2]) / sigma[0, 0]
+    net = network(n, forces)
+    c2 = ms.fabric_legendre(n)["c2"]
+    f2 = ms.force_anisotropy(net, method="first_order")
+    assert ms.k0_estimate(c2, f2) == pytest.approx(k0, rel=1e-12)
+    # the printed denominator 2 + 3 s is off by ~ 3 s / 2 for these anisotropies
+    s = c2 + f2
+    if abs(s) > 0.02:
+        assert abs((2 - 3 * s) / (2 + 3 * s) - k0) > 0.5 * abs(s)
 
 
 def test_mobilisation():

@@ -86,9 +86,17 @@ def force_anisotropy(network: ContactNetwork, axis: int = 0, bins: int = 10, met
 
 
 def k0_estimate(c2: float, f2: float) -> float:
-    """K0 = (2 - 3 (c~2 + f~2)) / (2 + 3 (c~2 + f~2)) (4.17)."""
+    """K0 from the anisotropies, (4.17) as it follows from (4.16):
+    K0 = (2 - 3 (c~2 + f~2)) / (2 + 6 (c~2 + f~2)).
+
+    The thesis prints the denominator as 2 + 3 (c~2 + f~2), which does not follow from (4.16):
+    with <n2^2> = (1 - <n1^2>) / 2 and f2^(2) = (1 - f2^(1)) / 2 (normalisation (4.13) with
+    p -> 1), sigma_1 ~ 1/3 + s and sigma_2 ~ 1/3 - s/2, s = c~2 + f~2, whose ratio is the form
+    above (to first order 1 - 9 s / 2; the printed one gives 1 - 3 s).  With the first-order
+    f~2 (``force_anisotropy(method="first_order")``) the form above is exact for the normal-force
+    stress of contacts of equal length, which the tests check."""
     s = c2 + f2
-    return (2.0 - 3.0 * s) / (2.0 + 3.0 * s)
+    return (2.0 - 3.0 * s) / (2.0 + 6.0 * s)
 
 
 def mobilisation(network: ContactNetwork, mu: float) -> np.ndarray:
@@ -159,6 +167,7 @@ class InternalState:
     f2: float                      # (4.14), binned (nan if a bin is empty, e.g. a lattice)
     f2_first_order: float          # <f n1^2> - <n1^2>
     K0_estimate: float             # (4.17), from f2 (f2_first_order if f2 is nan)
+    K0_estimate_first_order: float  # (4.17) with f2_first_order (no c2 x f2 product neglected)
     sliding_fraction: float        # contacts with ||F_T|| >= mu F_N (to round-off)
     nearly_sliding_fraction: float  # ||F_T|| / mu F_N > 0.95
     stress: np.ndarray
@@ -203,5 +212,6 @@ def internal_state(state, material=None, *, axis: int = 0, min_contacts: int = 2
         K0=float(np.mean([sigma[a, a] for a in lateral]) / sigma[axis, axis]), c2=fab["c2"], A2=fab["A2"],
         A4=fab["A4"], f2=f2, f2_first_order=f2_first,
         K0_estimate=k0_estimate(fab["c2"], f2 if np.isfinite(f2) else f2_first),
+        K0_estimate_first_order=k0_estimate(fab["c2"], f2_first),
         sliding_fraction=float(np.mean(mob >= 1.0 - 1e-9)) if mu > 0 else 0.0,
         nearly_sliding_fraction=float(np.mean(mob > nearly)) if mu > 0 else 0.0, stress=sigma)

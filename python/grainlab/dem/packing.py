@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 from .._validation import float_array, per_axis
 from .material import GLASS, Material
 
-__all__ = ["Packing", "ContactHistory", "sample_diameters", "fcc_packing", "granular_gas", "MAX_INPUT_OVERLAP"]
+__all__ = ["Packing", "ContactHistory", "sample_diameters", "fcc_packing", "granular_gas", "agitate", "MAX_INPUT_OVERLAP"]
 
 #: Largest overlap, as a fraction of the smaller diameter, accepted in an input packing.  Hertz
 #: deflections are ~ D / kappa (4.7): 0.55 % at 31.6 MPa for glass, so 2 % leaves room for any
@@ -258,5 +258,52 @@ def granular_gas(n: int, solid_fraction: float = 0.45, d1: float = 1e-3, ratio: 
     # size (distances only grow, so no contact is created)
     out.positions = out.positions * (side / out.cell)
     out.cell = np.full(3, side)
+    out.d1 = d1
+    return out
+
+
+def agitate(packing: Packing, material: Material = GLASS, *, free_times: float = 20.0,
+            collision_depth: float = 1e-5, seed=0, progress: bool | None = None) -> Packing:
+    """Mix a packing as a frictionless, elastic granular gas in its fixed cell (the "mixing
+    step" of Agnolin and Roux 2007a that turns a dilated RCP state into DLi, sec. 4.3).
+
+    Every grain gets a random (Maxwellian, zero-mean) velocity whose head-on collisions go
+    ``collision_depth`` x D1 deep (1e-5 by default, far below the 1e-3 gaps of a x1.001
+    dilated pack, so the grains collide as hard spheres), the gas runs for ``free_times``
+    mean free times (Enskog's rate at the pack's solid fraction), and the motion is then
+    damped away: velocities zeroed, overdamped frictionless relaxation until every contact is
+    open (or the remaining overlaps are below round-off of a compression), velocities zeroed.
+    Same seed, same result.
+    """
+    from .simulation import Simulation
+
+    if not isinstance(packing, Packing):
+        raise TypeError(f"packing must be a grainlab.dem.Packing, got {type(packing).__name__}")
+    if not (free_times > 0 and np.isfinite(free_times)):
+        raise ValueError(f"free_times must be positive, got {free_times!r}")
+    if not (0 < collision_depth < 1e-2):
+        raise ValueError(f"collision_depth must be in (0, 1e-2) diameters, got {collision_depth!r}")
+    rng = np.random.default_rng(seed)
+    d1 = packing.d1
+    collider = material.replace(mu=0.0, damping_ratio=0.0)
+    m = collider.mass(0.5 * d1)
+    k = collider.E_tilde * np.sqrt(d1) / 3.0
+    speed = float(np.sqrt(4.0 * k * (collision_depth * d1) ** 2.5 / (5.0 * 0.5 * m)))
+    velocities = rng.normal(size=(packing.n, 3)) * speed / np.sqrt(3.0)
+    velocities -= velocities.mean(axis=0)
+    gas = Packing(packing.positions, packing.radii, packing.cell, velocities, np.zeros((packing.n, 3)), d1=d1)
+    phi = gas.solid_fraction()
+    g = (1.0 - phi / 2.0) / (1.0 - phi) ** 3
+    free_time = float(np.sqrt(np.pi) * np.mean(2.0 * packing.radii) / (24.0 * phi * g * (speed / np.sqrt(3.0))))
+    sim = Simulation(gas, collider, progress=progress)
+    sim.run(time=free_times * free_time)
+    sim.material = collider.replace(damping_ratio=5.0)
+    for _ in range(200):
+        sim.zero_velocities()
+        sim.run(steps=200)
+        if sim.n_contacts == 0:
+            break
+    sim.zero_velocities()
+    out = sim.packing(with_contacts=False)
     out.d1 = d1
     return out

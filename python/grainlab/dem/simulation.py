@@ -118,6 +118,7 @@ class Simulation:
         self._slot = np.empty_like(self._order)
         self._slot[self._order] = np.arange(self._order.size)
         radii = packing.radii[self._order]
+        self._max_radius = float(radii.max())
         self._mass = material.mass(radii)
         self._inertia = material.moment_of_inertia(radii)
         self._core = _core.dem.HertzMindlinSystem(
@@ -404,6 +405,49 @@ class Simulation:
             return self
         return self.run(steps=steps, time=time, callback=callback, every=every)
 
+    def strain_to_stress(self, target_stress: float, *, inertial_number: float, axis: int = 0,
+                         max_steps: int | None = None, callback=None, every: int | None = None) -> int:
+        """Strain-rate control of ``axis`` (the others fixed) until sigma_aa reaches ``target_stress``.
+
+        Compresses if the target is above the current stress, extends if below.  The rate keeps
+        the inertial number (4.5) at the current stress, eps_dot = I sqrt(D1 sigma_aa / m1),
+        re-evaluated every :attr:`SCHEDULE` steps (as the thesis's I = 1e-5 loading and 1e-6
+        unloading), so the path is the same however a run is split or resumed.  The crossing
+        is detected at those boundaries: the stress overshoots by at most one schedule's
+        increment.  Returns the steps taken.
+        """
+        if not (target_stress > 0 and math.isfinite(target_stress)):
+            raise ValueError(f"target_stress must be positive and finite, got {target_stress!r}")
+        if not (inertial_number > 0 and math.isfinite(inertial_number)):
+            raise ValueError(f"inertial_number must be positive, got {inertial_number!r}")
+        axis = _check_axis(axis)
+        sigma0 = float(self.stress()[axis, axis])
+        direction = 1.0 if target_stress > sigma0 else -1.0
+        floor = 1e-3 * target_stress   # a rate even if the stress drops to ~0 (a function of the call only: resumable)
+
+        def set_rate():
+            sigma = max(float(self.stress()[axis, axis]), floor)
+            rates = [0.0] * 3
+            rates[axis] = direction * self.rate_for_inertial_number(inertial_number, sigma)
+            modes = ["fixed"] * 3
+            modes[axis] = "strain_rate"
+            self._set_control(modes=modes, strain_rate=rates, max_strain_rate=math.inf)
+
+        def done():
+            sigma = float(self.stress()[axis, axis])
+            if (sigma - target_stress) * direction >= 0.0:
+                return True
+            set_rate()
+            return False
+
+        start = self.steps
+        set_rate()
+        self._advance(done, max_steps, callback, every, test_every=self.SCHEDULE)
+        if max_steps is not None and (float(self.stress()[axis, axis]) - target_stress) * direction < 0.0:
+            warnings.warn(f"Simulation.strain_to_stress: sigma_{axis + 1}{axis + 1} = {self.stress()[axis, axis]:.4g} Pa "
+                          f"has not reached {target_stress:.4g} Pa after {max_steps} steps", RuntimeWarning, stacklevel=2)
+        return self.steps - start
+
     def compress(self, target_stress: float, mode: str = "oedometric", *, inertial_number: float = 1e-3,
                  axis: int = 0, max_steps: int | None = None, callback=None, every: int | None = None,
                  cell_mass: float | None = None, quench_spins: bool = True) -> EquilibriumReport:
@@ -524,6 +568,12 @@ class Simulation:
             raise SimulationError(
                 f"the state became non-finite near step {self.steps} (time step {self.dt:.3g} s); "
                 "the last checkpoint was not touched")
+        reach = 2.0 * (4.0 * self._max_radius + self.skin)
+        if np.any(self.cell <= reach):
+            # the cell lists would miss contacts through two periodic images
+            raise SimulationError(
+                f"the cell shrank to {self.cell} m at step {self.steps}, below the Verlet reach {reach:.4g} m "
+                "(2 D_max + skin on both sides): use more grains; the last checkpoint was not touched")
         frac = float(self._core.max_overlap_fraction)
         if frac > self.MAX_OVERLAP_FRACTION:
             raise SimulationError(
@@ -615,9 +665,11 @@ class Simulation:
         write_state(path, state, overwrite=overwrite)
 
     @classmethod
-    def load(cls, path, *, checkpoint=None, checkpoint_every: int | None = None, progress: bool | None = None) -> "Simulation":
-        """Restore a saved state; continuing it reproduces the uninterrupted run bit for bit."""
-        st = read_state(path)
+    def load(cls, path, *, group: str = "/", checkpoint=None, checkpoint_every: int | None = None,
+             progress: bool | None = None) -> "Simulation":
+        """Restore a saved state (the file's root, or ``group``, e.g. ``"records/003/state"`` of
+        an oedometer run); continuing it reproduces the uninterrupted run bit for bit."""
+        st = read_state(path, group)
         a, g = st["attrs"], st["groups"]
         mat = Material(**a["material"])
         grains, cell = g["grains"], g["cell"]

@@ -23,7 +23,7 @@ import numpy as np
 
 FORMAT = "grainlab.dem.state/1"
 
-__all__ = ["write_state", "read_state", "FORMAT"]
+__all__ = ["write_state", "read_state", "write_state_group", "read_state_group", "FORMAT"]
 
 
 def write_state(path, state: dict, overwrite: bool = False) -> None:
@@ -34,35 +34,49 @@ def write_state(path, state: dict, overwrite: bool = False) -> None:
     tmp = f"{path}.tmp-{os.getpid()}"
     try:
         with h5py.File(tmp, "w") as f:
-            f.attrs["format"] = FORMAT
-            for key, value in state["attrs"].items():
-                f.attrs[key] = json.dumps(value) if isinstance(value, (dict, list)) else value
-            for group_name, arrays in state["groups"].items():
-                g = f.create_group(group_name)
-                for name, value in arrays.items():
-                    if np.ndim(value) == 0 and not isinstance(value, np.ndarray):
-                        g.attrs[name] = value
-                    else:
-                        g.create_dataset(name, data=np.asarray(value))
+            write_state_group(f, state)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
 
 
-def read_state(path) -> dict:
-    """Read a state written by :func:`write_state` (JSON attrs decoded)."""
+def write_state_group(group: h5py.Group, state: dict) -> None:
+    """Write ``state`` into an open HDF5 group (a file root or a record inside a larger file)."""
+    group.attrs["format"] = FORMAT
+    for key, value in state["attrs"].items():
+        group.attrs[key] = json.dumps(value) if isinstance(value, (dict, list)) else value
+    for group_name, arrays in state["groups"].items():
+        g = group.create_group(group_name)
+        for name, value in arrays.items():
+            if np.ndim(value) == 0 and not isinstance(value, np.ndarray):
+                g.attrs[name] = value
+            else:
+                g.create_dataset(name, data=np.asarray(value))
+
+
+def read_state(path, group: str = "/") -> dict:
+    """Read a state written by :func:`write_state` (JSON attrs decoded), from the file's root or
+    from ``group`` inside it (e.g. a record of an oedometer run)."""
     with h5py.File(path, "r") as f:
-        if f.attrs.get("format") != FORMAT:
-            raise ValueError(f"{path} is not a grainlab DEM state (format {f.attrs.get('format')!r})")
-        attrs = {}
-        for key, value in f.attrs.items():
-            if isinstance(value, str) and value[:1] in "{[":
-                value = json.loads(value)
-            attrs[key] = value
-        groups = {}
-        for group_name, g in f.items():
-            arrays = {name: d[()] for name, d in g.items()}
-            arrays.update({name: v for name, v in g.attrs.items()})
-            groups[group_name] = arrays
+        if group not in f:
+            raise KeyError(f"{path} has no group {group!r}")
+        return read_state_group(f[group], where=f"{path}:{group}")
+
+
+def read_state_group(g: h5py.Group, where: str = "") -> dict:
+    if g.attrs.get("format") != FORMAT:
+        raise ValueError(f"{where or g.name} is not a grainlab DEM state (format {g.attrs.get('format')!r})")
+    attrs = {}
+    for key, value in g.attrs.items():
+        if isinstance(value, str) and value[:1] in "{[":
+            value = json.loads(value)
+        attrs[key] = value
+    groups = {}
+    for group_name, sub in g.items():
+        if not isinstance(sub, h5py.Group):
+            continue
+        arrays = {name: d[()] for name, d in sub.items() if isinstance(d, h5py.Dataset)}
+        arrays.update({name: v for name, v in sub.attrs.items()})
+        groups[group_name] = arrays
     return {"attrs": attrs, "groups": groups}

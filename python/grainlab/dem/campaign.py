@@ -1,0 +1,298 @@
+"""Oedometer campaigns: initial states x samples x loading programs on ``dask.distributed``.
+
+Each preparation and each loading program is one task on a :class:`distributed.Client`: a
+``LocalCluster`` of this machine by default (one single-threaded worker per core), or the
+scheduler at ``scheduler`` (``tcp://host:8786``) for a cluster whose workers share the campaign
+directory.  Layout of the directory::
+
+    campaign.json                      the parameters (a second call must agree)
+    index.json                         the finished runs (rebuilt from the files if lost)
+    preparations/<state>_n<N>_s<seed>.h5     prepared initial state (a Simulation file)
+    preparations/<state>_n<N>_s<seed>.json   its stages, timings and Table 4.1 measures
+    preparations/<state>_n<N>_s<seed>.work/  stage files and checkpoint
+    runs/<state>_n<N>_s<seed>_<program>.h5   one oedometer run file (:mod:`.oedometer`)
+    runs/<...>.h5.work/                      records and checkpoint while it runs
+
+Running a campaign again skips every finished preparation and run and resumes interrupted ones
+from their checkpoints (kill it at any time: a finished run is never redone or lost).
+DLi and DLo of sample s start from the DHi configuration of sample s (sec. 4.3): their tasks
+wait for that DHi preparation and reuse its stage files.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from .oedometer import RUN_FORMAT, program as named_program
+from .protocols import STATES, check_state_names
+
+__all__ = ["Campaign", "RunSpec", "CampaignError"]
+
+_FORMAT = "grainlab.dem.campaign/1"
+
+
+class CampaignError(ValueError):
+    """Inconsistent campaign parameters (e.g. a directory holding another campaign)."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    state: str
+    seed: int
+    n: int
+    program: str
+
+    @property
+    def preparation(self) -> str:
+        return f"{self.state}_n{self.n}_s{self.seed}"
+
+    @property
+    def name(self) -> str:
+        return f"{self.preparation}_{self.program.replace(':', '-').replace('.', 'p')}"
+
+
+def _slug_ok(program: str) -> str:
+    named_program(program)            # raises on an unknown program
+    return program
+
+
+def _write_json(path: Path, obj) -> None:
+    tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(obj, indent=1, default=float))
+    os.replace(tmp, path)
+
+
+# ------------------------------------------------------------------------------ the tasks
+def _limit_threads(threads):
+    if threads:
+        import grainlab
+        grainlab.set_num_threads(int(threads))
+
+
+def prepare_task(directory: str, state: str, n: int, seed: int, options: dict, threads: int | None,
+                 basis: str | None = None) -> str:
+    """One preparation (runs on a worker).  ``basis``: the finished DHi preparation whose stage
+    files a DLi/DLo preparation starts from."""
+    from .measures import internal_state
+    from .protocols import prepare
+
+    _limit_threads(threads)
+    prep_dir = Path(directory) / "preparations"
+    name = f"{state}_n{n}_s{seed}"
+    final, info_file, work = prep_dir / f"{name}.h5", prep_dir / f"{name}.json", prep_dir / f"{name}.work"
+    if final.exists() and info_file.exists():
+        return str(final)
+    if basis is not None:
+        work.mkdir(parents=True, exist_ok=True)
+        for stem in ("01_gas", "02_isotropic_mu0"):
+            for ext in (".h5", ".json"):
+                src, dst = Path(basis + ".work") / f"{stem}{ext}", work / f"{stem}{ext}"
+                if src.exists() and not dst.exists():
+                    shutil.copyfile(src, dst)
+    t0 = time.perf_counter()
+    prep = prepare(state, n, seed, workdir=work, progress=False, **options)
+    sim = prep.simulation
+    st = internal_state(sim, min_contacts=4 if sim.friction == 0 else 2)
+    measures = {"Phi": st.solid_fraction, "z": st.coordination, "z_star": st.coordination_star,
+                "x0": st.rattler_fraction, "K0": st.K0, "c2": st.c2, "f2": st.f2, "f2_first_order": st.f2_first_order,
+                "K0_estimate": st.K0_estimate, "K0_estimate_first_order": st.K0_estimate_first_order,
+                "sigma1": float(st.stress[0, 0])}
+    sim.save(final, overwrite=True)
+    _write_json(info_file, {"state": state, "n": n, "seed": seed, "options": options, "stages": prep.stages,
+                            "steps": prep.steps, "wall_time": prep.wall_time,
+                            "wall_time_this_call": time.perf_counter() - t0, "measures": measures})
+    return str(final)
+
+
+def program_task(directory: str, prepared: str, spec: dict, threads: int | None) -> dict:
+    """One loading program on a prepared state (runs on a worker)."""
+    from .oedometer import run_program
+
+    _limit_threads(threads)
+    run = RunSpec(**spec)
+    output = Path(directory) / "runs" / f"{run.name}.h5"
+    if not output.exists():
+        result = run_program(prepared, run.program, output, metadata=spec, progress=False)
+        wall, steps = result.wall_time, result.steps
+    else:
+        wall, steps = None, None
+    return {**spec, "name": run.name, "file": str(output.relative_to(directory)), "wall_time": wall, "steps": steps,
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+
+
+# ------------------------------------------------------------------------------ the campaign
+class Campaign:
+    """``states`` x ``samples`` (seeds 0..samples-1, or ``seeds``) x ``programs`` with N grains.
+
+    ``preparation``: keyword arguments of :func:`~grainlab.dem.protocols.prepare` (stress,
+    inertial_number, ...).  Parameters are stored in ``campaign.json``; reopening a directory
+    with different N or preparation options is an error (states, samples and programs may grow).
+    """
+
+    def __init__(self, directory, states=STATES, samples: int = 3, n: int = 4000, programs=("cycle",), *,
+                 seeds=None, preparation: dict | None = None):
+        self.directory = Path(directory)
+        self.states = check_state_names(states)
+        if seeds is None:
+            if int(samples) != samples or samples < 1:
+                raise CampaignError(f"samples must be a positive integer, got {samples!r}")
+            seeds = range(int(samples))
+        self.seeds = [int(s) for s in seeds]
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise CampaignError(f"seeds must be distinct and non-empty, got {self.seeds}")
+        if int(n) != n or n < 30:
+            raise CampaignError(f"n must be an integer >= 30, got {n!r}")
+        self.n = int(n)
+        programs = [p.strip() for p in programs.split(",")] if isinstance(programs, str) else list(programs)
+        self.programs = [_slug_ok(p) for p in programs]
+        self.preparation = dict(preparation or {})
+        self._check_directory()
+
+    def _check_directory(self):
+        meta = self.directory / "campaign.json"
+        if meta.exists():
+            old = json.loads(meta.read_text())
+            if old.get("format") != _FORMAT:
+                raise CampaignError(f"{meta} is not a grainlab campaign")
+            if old["n"] != self.n or old["preparation"] != json.loads(json.dumps(self.preparation)):
+                raise CampaignError(f"{self.directory} holds a campaign with n = {old['n']} and preparation "
+                                    f"{old['preparation']}; use another directory for n = {self.n}, {self.preparation}")
+
+    @classmethod
+    def open(cls, directory) -> "Campaign":
+        """The campaign stored in ``directory`` (all states, seeds and programs it has run)."""
+        directory = Path(directory)
+        meta = directory / "campaign.json"
+        if not meta.exists():
+            raise CampaignError(f"{directory} holds no campaign (no campaign.json)")
+        old = json.loads(meta.read_text())
+        return cls(directory, old["states"], n=old["n"], programs=old["programs"], seeds=old["seeds"],
+                   preparation=old["preparation"])
+
+    # ------------------------------------------------------------------ bookkeeping
+    def runs(self) -> list[RunSpec]:
+        return [RunSpec(s, seed, self.n, p) for s in self.states for seed in self.seeds for p in self.programs]
+
+    def run_file(self, run: RunSpec) -> Path:
+        return self.directory / "runs" / f"{run.name}.h5"
+
+    def preparation_file(self, state: str, seed: int) -> Path:
+        return self.directory / "preparations" / f"{state}_n{self.n}_s{seed}.h5"
+
+    def status(self) -> dict:
+        """name -> "finished" | "interrupted" (a workdir with records or a checkpoint) | "pending"."""
+        out = {}
+        for run in self.runs():
+            f = self.run_file(run)
+            out[run.name] = ("finished" if f.exists() else
+                             "interrupted" if f.with_name(f.name + ".work").exists() else "pending")
+        return out
+
+    def index(self) -> list[dict]:
+        """The finished runs (from index.json, completed from the run files on disk)."""
+        path = self.directory / "index.json"
+        entries = json.loads(path.read_text())["runs"] if path.exists() else []
+        known = {e["name"] for e in entries}
+        import h5py
+        for f in sorted((self.directory / "runs").glob("*.h5")):
+            if f.stem in known:
+                continue
+            with h5py.File(f, "r") as h:
+                if h.attrs.get("format") != RUN_FORMAT:
+                    continue
+                meta = json.loads(h.attrs["metadata"])
+            entries.append({**meta, "name": f.stem, "file": str(f.relative_to(self.directory)),
+                            "wall_time": None, "steps": None, "finished": None})
+        return entries
+
+    def _save_meta(self):
+        self.directory.mkdir(parents=True, exist_ok=True)
+        meta = self.directory / "campaign.json"
+        old = json.loads(meta.read_text()) if meta.exists() else {"states": [], "seeds": [], "programs": []}
+        _write_json(meta, {"format": _FORMAT, "n": self.n, "preparation": self.preparation,
+                           "states": [s for s in STATES if s in set(old["states"]) | set(self.states)],
+                           "seeds": sorted(set(old["seeds"]) | set(self.seeds)),
+                           "programs": list(dict.fromkeys(old["programs"] + self.programs))})
+
+    def _update_index(self, entry: dict):
+        entries = [e for e in self.index() if e["name"] != entry["name"]] + [entry]
+        _write_json(self.directory / "index.json", {"format": _FORMAT, "runs": entries})
+
+    # ------------------------------------------------------------------ running
+    def run(self, scheduler: str | None = None, *, workers: int | None = None, threads_per_worker: int = 1,
+            progress: bool = True, log=print, client=None) -> list[dict]:
+        """Run what is not finished; returns the index.  ``scheduler``: address of a running
+        dask scheduler; otherwise a LocalCluster with ``workers`` processes (default: one per
+        core), each grainlab process limited to ``threads_per_worker`` OpenMP threads."""
+        from distributed import Client, LocalCluster, as_completed
+
+        self._save_meta()
+        for sub in ("preparations", "runs"):
+            (self.directory / sub).mkdir(parents=True, exist_ok=True)
+        todo = [r for r in self.runs() if not self.run_file(r).exists()]
+        if log:
+            log(f"campaign {self.directory}: {len(self.runs())} runs, {len(self.runs()) - len(todo)} finished, "
+                f"{len(todo)} to run")
+        if not todo:
+            return self.index()
+        cluster = None
+        own_client = client is None
+        if client is None:
+            if scheduler:
+                client = Client(scheduler)
+            else:
+                cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                       processes=True, dashboard_address=None)
+                client = Client(cluster)
+        directory = str(self.directory.resolve())
+        try:
+            prep = {}
+
+            def prep_future(state, seed):
+                key = (state, seed)
+                if key not in prep:
+                    basis = None
+                    deps = []
+                    if state in ("DLi", "DLo"):
+                        deps = [prep_future("DHi", seed)]
+                        basis = str(self.preparation_file("DHi", seed).resolve().with_suffix(""))
+                    prep[key] = client.submit(
+                        _after, prepare_task, deps, directory, state, self.n, seed, self.preparation,
+                        threads_per_worker, basis, key=f"prepare-{state}-n{self.n}-s{seed}", pure=False)
+                return prep[key]
+
+            futures = [client.submit(_run_after, prep_future(r.state, r.seed), directory, asdict(r), threads_per_worker,
+                                     key=f"run-{r.name}", pure=False) for r in todo]
+            bar = None
+            if progress:
+                from tqdm.auto import tqdm
+                bar = tqdm(total=len(futures), unit="run", desc="oedometer campaign")
+            for fut in as_completed(futures):
+                entry = fut.result()          # re-raises a task's error, after the others were submitted
+                self._update_index(entry)
+                if bar is not None:
+                    bar.update(1)
+                if log:
+                    wall = "" if entry["wall_time"] is None else f" in {entry['wall_time']:.0f} s"
+                    log(f"finished {entry['name']}{wall}")
+            if bar is not None:
+                bar.close()
+        finally:
+            if own_client:
+                client.close()
+                if cluster is not None:
+                    cluster.close()
+        return self.index()
+
+
+def _after(fn, deps, *args):
+    """Call ``fn(*args)`` once the futures in ``deps`` (passed as their results) are done."""
+    return fn(*args)
+
+
+def _run_after(prepared: str, directory: str, spec: dict, threads):
+    return program_task(directory, prepared, spec, threads)

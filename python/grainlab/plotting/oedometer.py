@@ -1,0 +1,149 @@
+"""Figures of thesis chapter 4 from oedometer run summaries (:func:`grainlab.dem.report.collect`).
+
+Every function takes ``curves``: state -> {"sigma1", "branch", <measure>: mean over samples,
+<measure>_std: spread} for one program, and writes a PNG if ``path`` is given.  States keep the
+thesis's colours across figures; loading is drawn solid, unloading dashed with open markers.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .tomo import _pyplot
+
+COLOURS = {"DHi": "tab:blue", "DHo": "tab:cyan", "DLi": "tab:red", "DLo": "tab:orange", "LLi": "tab:green",
+           "LLo": "tab:olive"}
+
+
+def _finish(fig, path):
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        _pyplot().close(fig)
+    return fig
+
+
+def _branches(c):
+    b = np.asarray(c["branch"])
+    load = (b == "loading") | (b == "initial")
+    # unloading curves start at the peak they come down from
+    unload = b == "unloading"
+    if unload.any():
+        first = int(np.argmax(unload))
+        unload[first - 1] = True
+    return load, unload
+
+
+def plot_versus_stress(curves, quantity: str, ylabel: str, ax=None, estimate: str | None = None,
+                       unloading: bool = True, logy: bool = False):
+    """``quantity`` (e.g. "solid_fraction") versus sigma1 for each state; ``estimate``: one or
+    two other measures drawn dotted / dash-dotted (e.g. the (4.17) predictions of K0)."""
+    plt = _pyplot()
+    if ax is None:
+        _, ax = plt.subplots(figsize=(5, 3.6))
+    for state, c in curves.items():
+        load, unload = _branches(c)
+        colour = COLOURS.get(state)
+        s = np.asarray(c["sigma1"]) / 1e3
+        y = np.asarray(c[quantity])
+        err = np.asarray(c.get(quantity + "_std", np.zeros_like(y)))
+        ax.errorbar(s[load], y[load], yerr=err[load], color=colour, marker="o", ms=4, lw=1.2, capsize=2,
+                    label=state)
+        if unloading and unload.any():
+            ax.errorbar(s[unload], y[unload], yerr=err[unload], color=colour, marker="o", ms=4, mfc="white",
+                        ls="--", lw=1.0, capsize=2)
+        estimates = [] if estimate is None else [estimate] if isinstance(estimate, str) else list(estimate)
+        for est, (ls, marker) in zip(estimates, [(":", "x"), ("-.", "+")]):
+            e = np.asarray(c[est])
+            ax.plot(s[load], e[load], color=colour, ls=ls, marker=marker, ms=4, lw=1.0)
+            if unloading and unload.any():
+                ax.plot(s[unload], e[unload], color=colour, ls=ls, marker=marker, ms=4, lw=1.0)
+    ax.set_xscale("log")
+    if logy:
+        ax.set_yscale("log")
+    ax.set_xlabel(r"$\sigma_1$ (kPa)")
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=7, ncol=2)
+    return ax
+
+
+def figure_panels(curves, panels, path=None, title: str | None = None, unloading: bool = True):
+    """Side-by-side :func:`plot_versus_stress` panels: ``panels`` = [(quantity, ylabel, estimate)]."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.8), squeeze=False)
+    for ax, (q, label, est) in zip(axes[0], panels):
+        plot_versus_stress(curves, q, label, ax, est, unloading=unloading)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _finish(fig, path)
+
+
+K0_ESTIMATES = ("K0_estimate_first_order", "K0_estimate")
+
+
+def plot_k0(curves, path=None, unloading: bool = False,
+            title="Fig. 4.6: K0 (solid); (4.17) with first-order f2 (dotted), with binned (4.14) f2 (dash-dot)"):
+    """Fig. 4.6: K0 with the (4.17) estimates, oedometrically (left) and isotropically (right)
+    assembled states."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for ax, suffix in zip(axes, "oi"):
+        sub = {s: c for s, c in curves.items() if s.endswith(suffix)}
+        if sub:
+            plot_versus_stress(sub, "K0", r"$K_0$", ax, K0_ESTIMATES, unloading=unloading)
+        ax.set_title(f"{'oedometrically' if suffix == 'o' else 'isotropically'} assembled", fontsize=9)
+    fig.suptitle(title, fontsize=10)
+    return _finish(fig, path)
+
+
+def plot_initial_arrays(initial, key_x: str, key_y: str, xlabel: str, ylabel: str, path=None, title=None,
+                        centres: bool = False, logx: bool = False):
+    """Curves of one record's arrays per state (e.g. z(h) of the initial states, Fig. 4.1)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    for state, arrays in initial.items():
+        x = np.asarray(arrays[key_x])
+        if centres:
+            x = 0.5 * (x[1:] + x[:-1])
+        ax.plot(x, np.asarray(arrays[key_y]), color=COLOURS.get(state), marker="o", ms=3, label=state)
+    if logx:
+        ax.set_xscale("symlog", linthresh=1e-3)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=7, ncol=2)
+    if title:
+        ax.set_title(title, fontsize=9)
+    return _finish(fig, path)
+
+
+def plot_fabric_histogram(arrays, path=None, title="Fig. 4.7: |n1| histogram"):
+    """Fig. 4.7: density of |n1| with the order-2 and order-4 Legendre representations (4.10)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    e = np.asarray(arrays["fabric_edges"])
+    u = 0.5 * (e[1:] + e[:-1])
+    ax.bar(u, arrays["fabric_density"], width=e[1] - e[0], color="0.8", edgecolor="0.4", label="DEM")
+    ax.plot(u, arrays["fabric_order2"], "k-", label="order 2")
+    ax.plot(u, arrays["fabric_order4"], "k--", label="order 4")
+    ax.set_xlabel(r"$|n_1|$")
+    ax.set_ylabel("density")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    return _finish(fig, path)
+
+
+def plot_mobilisation(arrays, path=None, title="Figs. 4.17-4.18: friction mobilisation"):
+    """Figs. 4.17-4.18: mean ||F_T|| / mu F_N, and the sliding / nearly sliding fractions, vs |n1|."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    e = np.asarray(arrays["mobilisation_edges"])
+    u = 0.5 * (e[1:] + e[:-1])
+    axes[0].plot(u, arrays["mobilisation_mean"], "ko-")
+    axes[0].set_ylabel(r"$\langle \|F_T\| / \mu F_N \rangle$")
+    axes[1].plot(u, arrays["sliding"], "ko-", label="= 1")
+    axes[1].plot(u, arrays["nearly_sliding"], "ks--", mfc="white", label="> 0.95")
+    axes[1].set_ylabel("fraction of contacts")
+    axes[1].legend(fontsize=8)
+    for ax in axes:
+        ax.set_xlabel(r"$|n_1|$")
+    fig.suptitle(title, fontsize=10)
+    return _finish(fig, path)
