@@ -246,7 +246,7 @@ class Campaign:
                 client = Client(scheduler)
             else:
                 cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                                       processes=True, dashboard_address=None)
+                                       processes=True, dashboard_address=":0")
                 client = Client(cluster)
         directory = str(self.directory.resolve())
         try:
@@ -262,9 +262,13 @@ class Campaign:
                         basis = str(self.preparation_file("DHi", seed).resolve().with_suffix(""))
                     prep[key] = client.submit(
                         _after, prepare_task, deps, directory, state, self.n, seed, self.preparation,
-                        threads_per_worker, basis, key=f"prepare-{state}-n{self.n}-s{seed}", pure=False)
+                        threads_per_worker, basis, key=f"prepare-{state}-n{self.n}-s{seed}", pure=False, priority=10)
                 return prep[key]
 
+            # every preparation before any loading program (Table 4.1 first), each in the
+            # thesis's order of states and then seeds
+            for r in todo:
+                prep_future(r.state, r.seed)
             futures = [client.submit(_run_after, prep_future(r.state, r.seed), directory, asdict(r), threads_per_worker,
                                      key=f"run-{r.name}", pure=False) for r in todo]
             bar = None

@@ -297,7 +297,9 @@ def run_program(initial, prog: LoadingProgram | str, output, *, workdir=None, fr
             _write_json(progress_file, meta)
         t_seg = time.perf_counter()
         if meta["phase"] == "path":
-            sim.strain_to_stress(seg["target"], inertial_number=seg["inertial_number"], max_steps=max_steps_per_stop)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)     # judged just below, with the stop's number
+                sim.strain_to_stress(seg["target"], inertial_number=seg["inertial_number"], max_steps=max_steps_per_stop)
             if (float(sim.stress()[0, 0]) - seg["target"]) * (1 if seg["branch"] == "loading" else -1) < 0:
                 raise ProgramError(f"stop {k}: sigma1 did not reach {seg['target']:.4g} Pa within {max_steps_per_stop} "
                                    "steps (the checkpoint is kept; raise max_steps_per_stop and run again)")

@@ -1,0 +1,106 @@
+"""Campaigns on dask.distributed (grainlab.dem.campaign) and their report, on 150-grain packs:
+two states (DHi, DLo), one sample, one short cycle, on a 2-worker LocalCluster.
+
+Checked: runs finish and are indexed; DLo starts from the DHi of the same seed (same bits); a
+second call redoes nothing; an interrupted run is resumed by the next call; the report's
+Table 4.1 rows are the preparations' measures; bad parameters are refused.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+
+from grainlab.dem import Simulation
+from grainlab.dem.campaign import Campaign, CampaignError
+from grainlab.dem.oedometer import ProgramError, read_run, run_program
+from grainlab.dem.report import table_4_1, write_report
+
+from .conftest import SMALL_N
+
+PROGRAM = "cycle:31.62kPa"
+
+
+def test_bad_campaigns_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="unknown initial state"):
+        Campaign(tmp_path, "DHi,XX", 1, SMALL_N)
+    with pytest.raises(ProgramError, match="unknown loading program"):
+        Campaign(tmp_path, "DHi", 1, SMALL_N, programs="squash")
+    with pytest.raises(CampaignError, match="samples"):
+        Campaign(tmp_path, "DHi", 0, SMALL_N)
+    (tmp_path / "campaign.json").write_text(json.dumps({"format": "grainlab.dem.campaign/1", "n": 999,
+                                                        "preparation": {}, "states": ["DHi"], "seeds": [0],
+                                                        "programs": [PROGRAM]}))
+    with pytest.raises(CampaignError, match="n = 999"):
+        Campaign(tmp_path, "DHi", 1, SMALL_N)
+    with pytest.raises(CampaignError, match="no campaign"):
+        Campaign.open(tmp_path / "nothing")
+
+
+@pytest.fixture(scope="module")
+def campaign(dhi_workdir, tmp_path_factory):
+    from distributed import Client, LocalCluster
+
+    root = tmp_path_factory.mktemp("campaign")
+    # the DHi stages are those of the session fixture (saves its 0.5 M steps)
+    shutil.copytree(dhi_workdir[0], root / "preparations" / f"DHi_n{SMALL_N}_s0.work")
+    c = Campaign(root, "DHi,DLo", 1, SMALL_N, programs=PROGRAM)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
+            Client(cluster) as client:
+        index = c.run(client=client, progress=False, log=None)
+        again = []
+        c.run(client=client, progress=False, log=again.append)
+    return c, index, again
+
+
+def test_a_campaign_runs_indexes_and_is_not_redone(campaign):
+    c, index, again = campaign
+    assert sorted(e["name"] for e in index) == sorted(r.name for r in c.runs())
+    assert set(c.status().values()) == {"finished"}
+    assert "0 to run" in again[0] and len(again) == 1
+    for e in index:
+        run = read_run(c.directory / e["file"])
+        assert run["metadata"]["state"] == e["state"]
+        np.testing.assert_array_equal(run["summary"]["branch"], ["initial", "loading", "unloading"])
+    # sec. 4.3: DLo of seed s starts from DHi of seed s
+    dhi = Simulation.load(c.preparation_file("DHi", 0))
+    dlo_base = Simulation.load(c.directory / "preparations" / f"DLo_n{SMALL_N}_s0.work" / "02_isotropic_mu0.h5")
+    np.testing.assert_array_equal(dlo_base.positions, dhi.positions)
+
+
+def test_the_report_tables_the_preparations(campaign, tmp_path):
+    c, _, _ = campaign
+    rows = table_4_1(c.directory)
+    assert [r["state"] for r in rows] == ["DHi", "DLo"]
+    for r in rows:
+        info = json.loads((c.directory / "preparations" / f"{r['state']}_n{SMALL_N}_s0.json").read_text())
+        assert r["Phi"] == info["measures"]["Phi"] and r["samples"] == 1 and np.isnan(r["Phi_std"])
+        assert r["Phi_thesis"] == {"DHi": 0.638, "DLo": 0.634}[r["state"]]
+    out = write_report(c.directory, tmp_path / "report")
+    names = {p.rsplit("/", 1)[-1] for p in out["files"]}
+    assert {"table_4_1.md", "fig_4_2_solid_fraction_cycle-31p62kPa.png", "fig_4_6_K0_cycle-31p62kPa.png",
+            "fig_4_21_cycle_K0_cycle-31p62kPa.png", "fig_4_1_z_of_gap.png"} <= names
+    assert all((tmp_path / "report" / n).stat().st_size > 0 for n in names)
+
+
+def test_an_interrupted_run_is_resumed_by_the_next_call(campaign):
+    c, _, _ = campaign
+    run = next(r for r in c.runs() if r.state == "DHi")
+    path = c.run_file(run)
+    finished = read_run(path)
+    path.rename(path.with_suffix(".done"))
+    with pytest.raises(ProgramError):
+        run_program(c.preparation_file("DHi", 0), run.program, path, max_steps_per_stop=500, metadata=asdict(run))
+    assert c.status()[run.name] == "interrupted"
+    c2 = Campaign(c.directory, "DHi", 1, SMALL_N, programs=PROGRAM)
+    from distributed import Client, LocalCluster
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
+            Client(cluster) as client:
+        c2.run(client=client, progress=False, log=None)
+    assert c2.status()[run.name] == "finished"
+    resumed = read_run(path)
+    for key in ("solid_fraction", "coordination", "K0", "steps"):
+        np.testing.assert_array_equal(resumed["summary"][key], finished["summary"][key])
