@@ -48,3 +48,13 @@ def test_ddpc_demo_recovers_motions_and_never_overwrites(tmp_path, capsys, comma
     before = (out / "ddpc_result.h5").read_bytes()
     assert main([*command, "--output", str(out), "--size", "32", "--grains", "3"]) == 2
     assert (out / "ddpc_result.h5").read_bytes() == before
+
+
+def test_oedometer_commands_refuse_bad_input(tmp_path, capsys):
+    assert main(["oedometer", "run", "--states", "DLo,XYz", "--dir", str(tmp_path / "c")]) == 2
+    assert "'XYz'" in capsys.readouterr().err
+    assert main(["oedometer", "run", "--programs", "crush", "--dir", str(tmp_path / "c")]) == 2
+    assert "unknown loading program" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists()                      # refused before anything is written
+    assert main(["oedometer", "report", "--dir", str(tmp_path / "none")]) == 2
+    assert "no campaign" in capsys.readouterr().err
