@@ -136,7 +136,7 @@ def _oedometer_report(args) -> int:
     if not os.path.exists(os.path.join(args.dir, "campaign.json")):
         print(f"grainlab oedometer report: {args.dir} holds no campaign (no campaign.json)", file=sys.stderr)
         return 2
-    out = write_report(args.dir, args.output)
+    out = write_report(args.dir, args.output, moduli=args.moduli)
     if out["table"]:
         print(table_markdown(out["table"]))
     print(json.dumps({"files": out["files"]}))
@@ -191,6 +191,8 @@ def main(argv=None) -> int:
     r = oed_sub.add_parser("report", help="Table 4.1 and the chapter-4 figures (PNG) of a campaign")
     r.add_argument("--dir", default="oedometer-campaign", help="campaign directory")
     r.add_argument("--output", default=None, help="report folder (default DIR/report)")
+    r.add_argument("--moduli", action="store_true",
+                   help="also the elastic moduli (5.7) of every recorded state (Figs. 4.14, 4.23, 5.1, 5.5, 5.6)")
     r.set_defaults(func=_oedometer_report)
     args = parser.parse_args(argv)
     return args.func(args)

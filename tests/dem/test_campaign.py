@@ -79,8 +79,13 @@ def test_the_report_tables_the_preparations(campaign, tmp_path):
         info = json.loads((c.directory / "preparations" / f"{r['state']}_n{SMALL_N}_s0.json").read_text())
         assert r["Phi"] == info["measures"]["Phi"] and r["samples"] == 1 and np.isnan(r["Phi_std"])
         assert r["Phi_thesis"] == {"DHi": 0.638, "DLo": 0.634}[r["state"]]
-    out = write_report(c.directory, tmp_path / "report")
+    out = write_report(c.directory, tmp_path / "report", moduli=True)
     names = {p.rsplit("/", 1)[-1] for p in out["files"]}
+    moduli = json.loads((c.directory / "moduli.json").read_text())
+    for name, run in moduli.items():
+        # strain- and stress-imposed moduli of every record agree to round-off (5.7 vs 5.3)
+        assert np.nanmax(run["agreement"]) < 1e-9 and np.all(np.array(run["C11"]) > 0)
+    assert "fig_4_14_K0_vs_C12_C11_cycle-31p62kPa.png" in names
     assert {"table_4_1.md", "fig_4_2_solid_fraction_cycle-31p62kPa.png", "fig_4_6_K0_cycle-31p62kPa.png",
             "fig_4_21_cycle_K0_cycle-31p62kPa.png", "fig_4_1_z_of_gap.png"} <= names
     assert all((tmp_path / "report" / n).stat().st_size > 0 for n in names)

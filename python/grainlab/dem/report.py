@@ -15,7 +15,7 @@ import numpy as np
 from .oedometer import read_run
 from .protocols import STATES, TABLE_4_1
 
-__all__ = ["table_4_1", "collect", "write_report", "TOLERANCES"]
+__all__ = ["table_4_1", "collect", "write_report", "moduli_along_runs", "TOLERANCES"]
 
 #: The issue's agreement bands with Table 4.1 (x0 in absolute fraction, i.e. +-2 %).
 TOLERANCES = {"Phi": 0.004, "z": 0.15, "x0": 0.02, "K0": 0.05}
@@ -104,9 +104,74 @@ def collect(directory) -> dict:
     return {"curves": curves, "initial": initial, "peak": peak, "first_runs": first}
 
 
-def write_report(directory, output=None) -> dict:
+MODULI_KEYS = ("C11", "C22", "C12", "C23", "C44", "C55")
+
+
+def moduli_along_runs(directory, cache=None) -> dict:
+    """Elastic moduli (5.7) of every recorded state of every run: run name -> {"sigma1",
+    "K0", "branch", C11 ... C55 (Pa), "agreement"} (nan where the state has a floppy mode).
+    Results are cached in ``cache`` (JSON, default ``directory/moduli.json``) by run file."""
+    import h5py
+
+    from .elasticity import FloppyModeError, NotInEquilibriumError, elastic_moduli
+    from .simulation import Simulation
+
+    directory = Path(directory)
+    cache = Path(cache) if cache is not None else directory / "moduli.json"
+    known = json.loads(cache.read_text()) if cache.exists() else {}
+    for f in sorted((directory / "runs").glob("*.h5")):
+        if f.stem in known:
+            continue
+        with h5py.File(f, "r") as h:
+            names = sorted(h["records"])
+            meta = json.loads(h.attrs["metadata"])
+        rows = {k: [] for k in ("sigma1", "K0", "branch", "agreement", *MODULI_KEYS)}
+        for name in names:
+            sim = Simulation.load(f, group=f"records/{name}")
+            sig = sim.stress()
+            rows["sigma1"].append(float(sig[0, 0]))
+            rows["K0"].append(float(0.5 * (sig[1, 1] + sig[2, 2]) / sig[0, 0]))
+            with h5py.File(f, "r") as h:
+                rows["branch"].append(json.loads(h["records"][name].attrs["record"])["branch"])
+            try:
+                m = elastic_moduli(sim)
+                ti = m.ti
+                for k in MODULI_KEYS:
+                    rows[k].append(float(getattr(ti, k)))
+                rows["agreement"].append(float(m.agreement))
+            except (FloppyModeError, NotInEquilibriumError):
+                for k in (*MODULI_KEYS, "agreement"):
+                    rows[k].append(float("nan"))
+        known[f.stem] = {"metadata": meta, **rows}
+        cache.write_text(json.dumps(known))
+    return known
+
+
+def _moduli_curves(moduli: dict, program: str) -> dict:
+    """state -> means over samples of the moduli along ``program`` (loading branch of cycle 0)."""
+    by = {}
+    for run in moduli.values():
+        if run["metadata"]["program"] == program:
+            by.setdefault(run["metadata"]["state"], []).append(run)
+    out = {}
+    for state, runs in by.items():
+        c = {"branch": np.array(runs[0]["branch"])}
+        for k in ("sigma1", "K0", *MODULI_KEYS):
+            stack = np.array([r[k] for r in runs], float)
+            c[k] = np.nanmean(stack, axis=0)
+            c[k + "_std"] = np.nanstd(stack, axis=0, ddof=1) if len(runs) > 1 else np.zeros(stack.shape[1])
+        c["C12_over_C11"] = c["C12"] / c["C11"]
+        c["C11_over_C22"] = c["C11"] / c["C22"]
+        c["C55_over_C44"] = c["C55"] / c["C44"]
+        out[state] = c
+    return out
+
+
+def write_report(directory, output=None, moduli: bool = False) -> dict:
     """Tables and figures of the campaign in ``directory`` into ``output`` (default
-    ``directory/report``); returns {"table": rows, "files": [...]}."""
+    ``directory/report``); with ``moduli`` also the elastic moduli of every recorded state
+    (Figs. 4.14, 4.23, 5.1, 5.5, 5.6; cached in ``directory/moduli.json``).
+    Returns {"table": rows, "files": [...]}."""
     from ..plotting import oedometer as plots
 
     directory = Path(directory)
@@ -169,6 +234,22 @@ def write_report(directory, output=None) -> dict:
             state = "DLo" if "DLo" in frictional else next(iter(frictional))
             path = out / f"fig_4_17_18_mobilisation_{state}.png"
             plots.plot_mobilisation(frictional[state], path, f"Figs. 4.17-4.18: {state}, highest stop")
+            files.append(path)
+    if moduli:
+        mod = moduli_along_runs(directory)
+        for prog in data["curves"]:
+            tag = prog.replace(":", "-").replace(".", "p")
+            curves = _moduli_curves(mod, prog)
+            path = out / f"fig_4_23_5_1_moduli_{tag}.png"
+            plots.figure_panels(curves, [("C11", r"$C_{11}$ (Pa)", None), ("C12", r"$C_{12}$ (Pa)", None),
+                                         ("C22", r"$C_{22}$ (Pa)", None)], path, f"Figs. 4.23, 5.1 ({prog})")
+            files.append(path)
+            path = out / f"fig_5_5_5_6_anisotropy_{tag}.png"
+            plots.figure_panels(curves, [("C11_over_C22", r"$C_{11}/C_{22}$", None),
+                                         ("C55_over_C44", r"$C_{55}/C_{44}$", None)], path, f"Figs. 5.5, 5.6 ({prog})")
+            files.append(path)
+            path = out / f"fig_4_14_K0_vs_C12_C11_{tag}.png"
+            plots.plot_k0_versus_ratio(curves, path)
             files.append(path)
     return {"table": rows, "files": [str(f) for f in files]}
 

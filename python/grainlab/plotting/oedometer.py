@@ -147,3 +147,22 @@ def plot_mobilisation(arrays, path=None, title="Figs. 4.17-4.18: friction mobili
         ax.set_xlabel(r"$|n_1|$")
     fig.suptitle(title, fontsize=10)
     return _finish(fig, path)
+
+
+def plot_k0_versus_ratio(curves, path=None, title="Fig. 4.14: K0 versus C12/C11"):
+    """Fig. 4.14: K0 against C12/C11 over the recorded states (the line K0 = C12/C11 dashed)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(4.6, 4.2))
+    lo, hi = 1.0, 0.0
+    for state, c in curves.items():
+        x, y = np.asarray(c["C12_over_C11"]), np.asarray(c["K0"])
+        ax.plot(x, y, "o", color=COLOURS.get(state), label=state, ms=4)
+        finite = np.isfinite(x) & np.isfinite(y)
+        if finite.any():
+            lo, hi = min(lo, x[finite].min(), y[finite].min()), max(hi, x[finite].max(), y[finite].max())
+    ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
+    ax.set_xlabel(r"$C_{12}/C_{11}$")
+    ax.set_ylabel(r"$K_0$")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    return _finish(fig, path)
