@@ -123,8 +123,12 @@ def _oedometer_run(args) -> int:
     except ValueError as err:
         print(f"grainlab oedometer run: {err}", file=sys.stderr)
         return 2
-    index = campaign.run(args.scheduler, workers=args.workers, threads_per_worker=args.threads,
-                         progress=not args.quiet, log=None if args.quiet else print)
+    try:
+        index = campaign.run(args.scheduler, workers=args.workers, threads_per_worker=args.threads,
+                             progress=not args.quiet, log=print)
+    except ValueError as err:           # CampaignError: runs failed; the others finished
+        print(f"grainlab oedometer run: {err}", file=sys.stderr)
+        return 1
     print(json.dumps({"campaign": str(campaign.directory), "finished_runs": len(index),
                       "status": campaign.status()}))
     return 0

@@ -189,3 +189,22 @@ def test_contact_history_survives_verlet_list_rebuilds():
     (ft_ref, builds_ref), (ft, builds) = runs
     assert builds_ref == 0 and builds >= 50
     np.testing.assert_array_equal(ft, ft_ref)
+
+
+def test_saved_states_compressed_beyond_the_input_overlap_limit_reload(tmp_path):
+    """User input is refused above 2 % overlap, but a state the engine itself reached (deflections
+    of ~2.4 % D occur in the force tail at 31.6 MPa) must reload, up to the 10 % blow-up limit."""
+    sim = pair(dem.GLASS, overlap=0.01 * 2 * R)
+    path = tmp_path / "s.h5"
+    sim.save(path)
+    import h5py
+    with h5py.File(path, "r+") as f:                       # push the pair to a 3 % overlap
+        s = f["grains/reduced_positions"][()]
+        mid = 0.5 * (s[0] + s[1])
+        s[:] = mid + (s - mid) * (2 * R - 0.03 * 2 * R) / ((2 * R - 0.01 * 2 * R))
+        f["grains/reduced_positions"][...] = s
+    loaded = dem.Simulation.load(path)
+    assert loaded.packing().overlaps()[2][0] == pytest.approx(0.03 * 2 * R, rel=1e-9)
+    dem.Simulation(loaded.packing(), dem.GLASS)              # with its contact history: a continuation
+    with pytest.raises(ValueError, match="overlap by 0.03"):
+        dem.Simulation(loaded.packing(with_contacts=False), dem.GLASS)   # bare input: refused

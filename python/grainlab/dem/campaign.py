@@ -275,16 +275,28 @@ class Campaign:
             if progress:
                 from tqdm.auto import tqdm
                 bar = tqdm(total=len(futures), unit="run", desc="oedometer campaign")
+            failed = []
+            names = {f.key: r.name for f, r in zip(futures, todo)}
             for fut in as_completed(futures):
-                entry = fut.result()          # re-raises a task's error, after the others were submitted
+                try:
+                    entry = fut.result()
+                except Exception as err:      # one failed run does not stop the others
+                    failed.append(f"{names[fut.key]}: {type(err).__name__}: {err}")
+                    if log:
+                        log(f"FAILED {failed[-1]}")
+                    continue
+                finally:
+                    if bar is not None:
+                        bar.update(1)
                 self._update_index(entry)
-                if bar is not None:
-                    bar.update(1)
                 if log:
                     wall = "" if entry["wall_time"] is None else f" in {entry['wall_time']:.0f} s"
                     log(f"finished {entry['name']}{wall}")
             if bar is not None:
                 bar.close()
+            if failed:
+                raise CampaignError(f"{len(failed)} of {len(todo)} runs failed (their checkpoints are kept; fix and "
+                                    "run again to resume them):\n" + "\n".join(failed))
         finally:
             if own_client:
                 client.close()

@@ -61,7 +61,9 @@ class Simulation:
     Parameters
     ----------
     packing : Packing
-        Initial state (validated: radii, finiteness, overlaps below ``MAX_INPUT_OVERLAP``).
+        Initial state (validated: radii, finiteness, overlaps below ``MAX_INPUT_OVERLAP`` = 2 % of
+        the smaller diameter, or below the blow-up limit of 10 % for a packing that carries its
+        contact history, i.e. continues a simulation, as ``Simulation.packing()`` gives).
     material : Material
     skin : float, optional
         Verlet skin in metres (default 0.1 D1).
@@ -85,12 +87,16 @@ class Simulation:
     def __init__(self, packing: Packing, material: Material = GLASS, *, skin: float | None = None,
                  time_step: float | None = None, time_step_fraction: float = 0.02,
                  checkpoint=None, checkpoint_every: int | None = None, progress: bool | None = None,
-                 _storage_order=None):
+                 _storage_order=None, _continued: bool = False):
         if not isinstance(packing, Packing):
             raise TypeError(f"packing must be a grainlab.dem.Packing, got {type(packing).__name__}")
         if not isinstance(material, Material):
             raise TypeError(f"material must be a grainlab.dem.Material, got {type(material).__name__}")
-        packing.check_overlaps(MAX_INPUT_OVERLAP)
+        # A packing that carries its contact history continues a simulation: its overlaps are the
+        # deflections of its contacts (h / D ~ kappa^-1 x a few in the force tail: 2.4 % at 31.6 MPa
+        # for glass), bounded by the engine's blow-up limit.  A fresh packing is user input: 2 %.
+        packing.check_overlaps(self.MAX_OVERLAP_FRACTION if packing.contacts is not None or _continued
+                               else MAX_INPUT_OVERLAP)
         if not (0.0 < time_step_fraction < self.STABILITY_LIMIT):
             raise ValueError(f"time_step_fraction must be in (0, 1/pi) for stability, got {time_step_fraction!r}")
         self.d1 = float(packing.d1)
@@ -682,7 +688,7 @@ class Simulation:
         n = packing.n
         sim = cls(packing, mat, skin=settings["skin"], time_step=settings["fixed_time_step"],
                   time_step_fraction=settings["time_step_fraction"], checkpoint=checkpoint,
-                  checkpoint_every=checkpoint_every, progress=progress, _storage_order=np.arange(n))
+                  checkpoint_every=checkpoint_every, progress=progress, _storage_order=np.arange(n), _continued=True)
         # the file is in storage order (files written before the order existed: identity)
         sim._order = np.asarray(grains.get("storage_order", np.arange(n)), dtype=np.int64)
         sim._slot = np.empty_like(sim._order)
