@@ -26,8 +26,26 @@ def _preparations(directory: Path) -> dict:
     out = {}
     for f in sorted((directory / "preparations").glob("*.json")):
         info = json.loads(f.read_text())
+        info["measures"].update(_three_contact_rattlers(f.with_suffix(".h5")))
         out.setdefault(info["state"], []).append(info)
     return out
+
+
+def _three_contact_rattlers(path: Path) -> dict:
+    """z, z*, x0 with grains of fewer than 3 contacts counted as rattlers in frictional states
+    (4 in frictionless ones, as always).  Our default (fewer than 2) is the one that matches
+    "carrying no force": a frictional grain with 2 nearly opposite contacts does carry force
+    (measured: a median 0.23 <F_N> in DLo); the thesis's x0 of 10 % in the L states is met by
+    this stricter count, which is reported beside ours."""
+    from .network import contact_network, find_rattlers
+    from .simulation import Simulation
+
+    sim = Simulation.load(path)
+    net = contact_network(sim)
+    rattler = find_rattlers(net, 4 if sim.friction == 0 else 3)
+    kept = net.subset(~rattler[net.i] & ~rattler[net.j])
+    return {"x0_3": float(rattler.mean()), "z_3": kept.coordination(),
+            "z_star_3": 2.0 * kept.size / max(1, int(np.sum(~rattler)))}
 
 
 def table_4_1(directory) -> list[dict]:
@@ -42,6 +60,10 @@ def table_4_1(directory) -> list[dict]:
         row = {"state": state, "samples": len(infos), "n": sorted({i["n"] for i in infos}),
                "wall_time_mean": float(np.mean([i["wall_time"] for i in infos])),
                "steps_mean": float(np.mean([i["steps"] for i in infos]))}
+        for col in ("x0_3", "z_3", "z_star_3"):
+            v = np.array([i["measures"][col] for i in infos], float)
+            row[col] = float(v.mean())
+            row[col + "_std"] = float(v.std(ddof=1)) if v.size > 1 else float("nan")
         for col in _COLUMNS:
             v = np.array([i["measures"][col] for i in infos], float)
             row[col] = float(v.mean())
@@ -54,8 +76,9 @@ def table_4_1(directory) -> list[dict]:
 
 
 def table_markdown(rows) -> str:
-    head = ("| state | samples | N | Phi (thesis) | z (thesis) | z* (thesis) | x0 % (thesis) | K0 (thesis) |\n"
-            "|---|---|---|---|---|---|---|---|\n")
+    head = ("| state | samples | N | Phi (thesis) | z (thesis) | z* (thesis) | x0 % (thesis) | K0 (thesis) "
+            "| z, z*, x0 % with < 3 contacts as rattlers |\n"
+            "|---|---|---|---|---|---|---|---|---|\n")
     lines = []
     for r in rows:
         def cell(col, scale=1.0, digits=3):
@@ -64,9 +87,11 @@ def table_markdown(rows) -> str:
             mark = "" if r.get(col + "_within", True) else " ✗"
             return f"{r[col] * scale:.{digits}f}{spread} ({r[col + '_thesis'] * scale:g}){mark}"
         lines.append(f"| {r['state']} | {r['samples']} | {','.join(map(str, r['n']))} | {cell('Phi', digits=4)} | "
-                     f"{cell('z', digits=2)} | {cell('z_star', digits=2)} | {cell('x0', 100.0, 1)} | {cell('K0', digits=3)} |")
+                     f"{cell('z', digits=2)} | {cell('z_star', digits=2)} | {cell('x0', 100.0, 1)} | {cell('K0', digits=3)} | "
+                     f"{r['z_3']:.2f}, {r['z_star_3']:.2f}, {100 * r['x0_3']:.1f} |")
     return head + "\n".join(lines) + "\n\n± = sample-to-sample standard deviation; ✗ = outside the issue's band " \
-        "(Phi ±0.004, z ±0.15, x0 ±2 %, K0 ±0.05).\n"
+        "(Phi ±0.004, z ±0.15, x0 ±2 %, K0 ±0.05).  Rattlers: fewer than 2 force-carrying contacts " \
+        "(4 without friction), recursively; the last column counts 2-contact grains as rattlers too.\n"
 
 
 def collect(directory) -> dict:
