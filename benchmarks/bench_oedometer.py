@@ -65,8 +65,9 @@ def profile_one(n: int, state: str, seed: int, threads: int | None, program: str
         prof.disable()
         wall = time.perf_counter() - t0
         stats = pstats.Stats(prof)
-        engine = sum(v[3] for k, v in stats.stats.items() if k[2] == "<method 'run' of 'grainlab._core.dem.HertzMindlinSystem' objects>"
-                     or (k[0] == "~" and "HertzMindlinSystem" in k[2] and "run" in k[2]))
+        # the C++ stepping is the bound method HertzMindlinSystem.run (pybind11 names it
+        # "<built-in method grainlab._core.dem.run>" in the profile)
+        engine = sum(v[3] for k, v in stats.stats.items() if k[0] == "~" and k[2].endswith("_core.dem.run>"))
         steps = result.steps
         emit({"kind": label, "state": state, "n": n, "seed": seed, "program": program if label == "loading" else None,
               "threads": grainlab.get_num_threads(), "wall_time_s": wall, "steps": steps,

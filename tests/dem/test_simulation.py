@@ -208,3 +208,14 @@ def test_saved_states_compressed_beyond_the_input_overlap_limit_reload(tmp_path)
     dem.Simulation(loaded.packing(), dem.GLASS)              # with its contact history: a continuation
     with pytest.raises(ValueError, match="overlap by 0.03"):
         dem.Simulation(loaded.packing(with_contacts=False), dem.GLASS)   # bare input: refused
+
+
+def test_a_collapsing_pack_stops_the_strain_path_with_the_reason():
+    """A frictional loose pack (Phi ~ 0.58) with its friction removed cannot stay jammed (the
+    frictionless jamming density is ~0.64): strained, it collapses; the path must raise, not
+    run on at zero stress."""
+    from pathlib import Path
+    sim = dem.Simulation.load(Path(__file__).resolve().parent.parent / "data" / "frictional_200.h5")
+    sim.friction = 0.0
+    with pytest.raises(dem.SimulationError, match="collapsed"):
+        sim.strain_to_stress(2e4, inertial_number=1e-5, max_steps=2_000_000)

@@ -439,14 +439,24 @@ class Simulation:
             modes[axis] = "strain_rate"
             self._set_control(modes=modes, strain_rate=rates, max_strain_rate=math.inf)
 
+        start = self.steps
+        # A loose pack can lose all its contacts under a small strain increment (a collapse, as
+        # a fragile loose frictional state may): the stress then stays ~0 until the pack is
+        # compressed to a new jamming density, so stop with the reason instead of running on.
+        collapse = 1e-2 * min(target_stress, sigma0) if sigma0 > 0 else 0.0
+
         def done():
             sigma = float(self.stress()[axis, axis])
             if (sigma - target_stress) * direction >= 0.0:
                 return True
+            if sigma < collapse:
+                raise SimulationError(
+                    f"the packing collapsed: sigma_{axis + 1}{axis + 1} fell from {sigma0:.4g} Pa to {sigma:.3g} Pa "
+                    f"{self.steps - start} steps into a strain-controlled path to {target_stress:.4g} Pa "
+                    f"(z = {self.coordination_number():.2f}); the state is unstable on this path")
             set_rate()
             return False
 
-        start = self.steps
         set_rate()
         self._advance(done, max_steps, callback, every, test_every=self.SCHEDULE)
         if max_steps is not None and (float(self.stress()[axis, axis]) - target_stress) * direction < 0.0:
