@@ -27,6 +27,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from ..io.dem_state import write_json_atomic
 from .oedometer import RUN_FORMAT, program as named_program
 from .protocols import STATES, check_state_names
 
@@ -58,12 +59,6 @@ class RunSpec:
 def _slug_ok(program: str) -> str:
     named_program(program)            # raises on an unknown program
     return program
-
-
-def _write_json(path: Path, obj) -> None:
-    tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=1, default=float))
-    os.replace(tmp, path)
 
 
 # ------------------------------------------------------------------------------ the tasks
@@ -102,7 +97,7 @@ def prepare_task(directory: str, state: str, n: int, seed: int, options: dict, t
                 "K0_estimate": st.K0_estimate, "K0_estimate_first_order": st.K0_estimate_first_order,
                 "sigma1": float(st.stress[0, 0])}
     sim.save(final, overwrite=True)
-    _write_json(info_file, {"state": state, "n": n, "seed": seed, "options": options, "stages": prep.stages,
+    write_json_atomic(info_file, {"state": state, "n": n, "seed": seed, "options": options, "stages": prep.stages,
                             "steps": prep.steps, "wall_time": prep.wall_time,
                             "wall_time_this_call": time.perf_counter() - t0, "measures": measures})
     return str(final)
@@ -213,14 +208,14 @@ class Campaign:
         self.directory.mkdir(parents=True, exist_ok=True)
         meta = self.directory / "campaign.json"
         old = json.loads(meta.read_text()) if meta.exists() else {"states": [], "seeds": [], "programs": []}
-        _write_json(meta, {"format": _FORMAT, "n": self.n, "preparation": self.preparation,
+        write_json_atomic(meta, {"format": _FORMAT, "n": self.n, "preparation": self.preparation,
                            "states": [s for s in STATES if s in set(old["states"]) | set(self.states)],
                            "seeds": sorted(set(old["seeds"]) | set(self.seeds)),
                            "programs": list(dict.fromkeys(old["programs"] + self.programs))})
 
     def _update_index(self, entry: dict):
         entries = [e for e in self.index() if e["name"] != entry["name"]] + [entry]
-        _write_json(self.directory / "index.json", {"format": _FORMAT, "runs": entries})
+        write_json_atomic(self.directory / "index.json", {"format": _FORMAT, "runs": entries})
 
     # ------------------------------------------------------------------ running
     def run(self, scheduler: str | None = None, *, workers: int | None = None, threads_per_worker: int = 1,

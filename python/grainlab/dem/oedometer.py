@@ -35,7 +35,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from ..io.dem_state import write_state_group
+from ..io.dem_state import write_json_atomic, write_state_group
 from .measures import fabric_histogram, internal_state, mobilisation_profile, neighbour_anisotropy
 from .network import contact_network, find_rattlers
 from .simulation import Simulation
@@ -220,12 +220,6 @@ def _write_record(path: Path, sim: Simulation, record: dict) -> None:
             tmp.unlink()
 
 
-def _write_json(path: Path, obj) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1))
-    os.replace(tmp, path)
-
-
 # ---------------------------------------------------------------------------------- running
 @dataclass
 class RunResult:
@@ -264,7 +258,7 @@ def run_program(initial, prog: LoadingProgram | str, output, *, workdir=None, fr
         if json.loads(spec_file.read_text()) != json.loads(json.dumps(spec)):
             raise ProgramError(f"{workdir} holds an interrupted run of another program; remove it or use another workdir")
     else:
-        _write_json(spec_file, spec)
+        write_json_atomic(spec_file, spec)
 
     t0 = time.perf_counter()
     segments = prog.segments()
@@ -281,8 +275,6 @@ def run_program(initial, prog: LoadingProgram | str, output, *, workdir=None, fr
                                              "path_steps": 0, "equilibration_steps": 0, "creep_strain": 0.0,
                                              "z_before": sim.coordination_number(), "z_after": sim.coordination_number(),
                                              "wall_time": 0.0, "report": None})
-    elif isinstance(initial, Simulation):
-        pass  # resuming: the records on disk define the path, the given state is not used
     sim = None
     for k, seg in enumerate(segments, start=1):
         if record_files[k].exists():
@@ -294,7 +286,7 @@ def run_program(initial, prog: LoadingProgram | str, output, *, workdir=None, fr
             sim = Simulation.load(record_files[k - 1], checkpoint=current, checkpoint_every=checkpoint_every,
                                   progress=progress)
             meta = {"record": k, "phase": "path", "start_steps": sim.steps, "wall_time": 0.0}
-            _write_json(progress_file, meta)
+            write_json_atomic(progress_file, meta)
         t_seg = time.perf_counter()
         if meta["phase"] == "path":
             with warnings.catch_warnings():
@@ -308,7 +300,7 @@ def run_program(initial, prog: LoadingProgram | str, output, *, workdir=None, fr
                          "equilibration_start": sim.steps,
                          "wall_time": meta["wall_time"] + time.perf_counter() - t_seg})
             sim.save(current, overwrite=True)
-            _write_json(progress_file, meta)
+            write_json_atomic(progress_file, meta)
             t_seg = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io.dem_state import write_json_atomic
 from .material import GLASS, Material
 from .packing import Packing, agitate, granular_gas
 from .simulation import Simulation
@@ -120,7 +121,7 @@ class _Stages:
             sim = Simulation.load(current, progress=self.progress)          # resume the interrupted stage
         else:
             meta = {"stage": tag, "start_steps": 0 if sim is None else sim.steps}
-            _write_json(progress_file, meta)
+            write_json_atomic(progress_file, meta)
             if current.exists():
                 current.unlink()                                           # a stale checkpoint of another stage
         if sim is not None:
@@ -128,7 +129,7 @@ class _Stages:
         sim = self._timed(name, stage, sim, int(meta["start_steps"]))
         sim.checkpoint, sim.checkpoint_every = None, None
         sim.save(done_h5, overwrite=True)
-        _write_json(done_json, self.log[-1])
+        write_json_atomic(done_json, self.log[-1])
         for p in (current, progress_file):
             if p.exists():
                 p.unlink()
@@ -143,12 +144,6 @@ class _Stages:
                          "report": None if report is None else str(report),
                          "solid_fraction": sim.solid_fraction(), "coordination": sim.coordination_number()})
         return sim
-
-
-def _write_json(path: Path, obj) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1))
-    os.replace(tmp, path)
 
 
 def _compress(mode, stress, inertial_number, max_steps):

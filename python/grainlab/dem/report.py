@@ -150,14 +150,14 @@ def moduli_along_runs(directory, cache=None) -> dict:
         with h5py.File(f, "r") as h:
             names = sorted(h["records"])
             meta = json.loads(h.attrs["metadata"])
+            branches = [json.loads(h["records"][name].attrs["record"])["branch"] for name in names]
         rows = {k: [] for k in ("sigma1", "K0", "branch", "agreement", *MODULI_KEYS)}
+        rows["branch"] = branches
         for name in names:
             sim = Simulation.load(f, group=f"records/{name}")
             sig = sim.stress()
             rows["sigma1"].append(float(sig[0, 0]))
             rows["K0"].append(float(0.5 * (sig[1, 1] + sig[2, 2]) / sig[0, 0]))
-            with h5py.File(f, "r") as h:
-                rows["branch"].append(json.loads(h["records"][name].attrs["record"])["branch"])
             try:
                 m = elastic_moduli(sim)
                 ti = m.ti

@@ -23,7 +23,7 @@ import numpy as np
 
 FORMAT = "grainlab.dem.state/1"
 
-__all__ = ["write_state", "read_state", "write_state_group", "read_state_group", "FORMAT"]
+__all__ = ["write_state", "read_state", "write_state_group", "read_state_group", "write_json_atomic", "FORMAT"]
 
 
 def write_state(path, state: dict, overwrite: bool = False) -> None:
@@ -80,3 +80,13 @@ def read_state_group(g: h5py.Group, where: str = "") -> dict:
         arrays.update({name: v for name, v in sub.attrs.items()})
         groups[group_name] = arrays
     return {"attrs": attrs, "groups": groups}
+
+
+def write_json_atomic(path, obj) -> None:
+    """Write ``obj`` as JSON to a temporary name and rename it over ``path`` (the progress and
+    index files of resumable runs: an interrupted write never leaves a truncated file)."""
+    path = os.fspath(path)
+    tmp = f"{path}.tmp-{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1, default=float)
+    os.replace(tmp, path)
