@@ -253,6 +253,16 @@ class VectorGeometry(Geometry):
                    det_v=to_sample(det_v), detector_shape=detector_shape,
                    source=to_sample(source), ray_direction=to_sample(ray_direction))
 
+    def select(self, indices) -> "VectorGeometry":
+        """The geometry restricted to the angles ``indices`` (ordered subsets, chunked scans)."""
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if idx.size == 0 or idx.min() < -self.n_angles or idx.max() >= self.n_angles:
+            raise ValueError(f"angle indices must select at least one of the {self.n_angles} angles")
+        pick = (lambda a: None if a is None else a[idx])
+        return VectorGeometry(det_center=self.det_center[idx], det_u=self.det_u[idx], det_v=pick(self.det_v),
+                              detector_shape=self.detector_shape, source=pick(self.source),
+                              ray_direction=pick(self.ray_direction))
+
     def pixel_positions(self, subrays: int = 1) -> np.ndarray:
         """Sample-frame positions of pixel (or sub-pixel) centres.
 

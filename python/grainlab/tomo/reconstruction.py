@@ -1,0 +1,223 @@
+"""Reconstruction of the reference state: SART / OS-SART (thesis sec. 2.8, (2.38)-(2.41)).
+
+The system matrix A of (2.38) is exactly the D-DPC forward model at q = 0: :func:`project`
+and its exact adjoint :func:`backproject` (same ray walk), applied matrix-free.  One SART
+sweep over an ordered subset S of the angles is (Andersen & Kak 1984)
+
+    x <- x + lambda * V_S^-1 A_S^T W_S^-1 (b_S - A_S x),   W = A 1 (ray lengths),
+                                                           V_S = A_S^T 1 (voxel hit lengths),
+
+and with ``subsets = 1`` it is the plain SART of the thesis.  Pixels whose ray misses the grid
+(W = 0) and voxels no ray of the subset crosses (V_S = 0) are left out of the update.  The
+iterate is clipped at 0 (attenuation is non-negative) unless ``nonnegative=False``.
+
+Stopping: the relative residual epsilon = ||A x - b|| / ||b|| (2.39) after every full pass;
+the run stops when epsilon <= ``target`` (the discrepancy principle: target = tau x the
+relative noise level, :func:`discrepancy_target`), when epsilon improves by less than
+``stall`` relative in one pass, or after ``iterations`` passes.  :func:`snr` and
+:func:`noise_sigma` estimate the noise from two scans of the same state, (2.40)-(2.41).
+"""
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+
+import h5py
+import numpy as np
+
+from .._validation import float_array
+from .geometry import Geometry
+from .projector import backproject, check_projection_data, project, vector_geometry
+from .volume import Volume
+
+__all__ = ["sart", "SartResult", "snr", "noise_sigma", "relative_noise", "discrepancy_target"]
+
+
+@dataclass
+class SartResult:
+    """Outcome of :func:`sart`: the reconstructed ``volume``, ``epsilon`` (2.39) after each pass
+    (``epsilon[0]`` for the initial iterate), the number of passes ``iterations``, why it
+    ``stopped`` (``"target"``, ``"stalled"`` or ``"iterations"``) and the wall ``seconds``."""
+
+    volume: Volume
+    epsilon: list = field(default_factory=list)
+    iterations: int = 0
+    stopped: str = ""
+    seconds: float = 0.0
+
+
+def _pair(b1, b2):
+    a = float_array("b1", b1).astype(np.float64)
+    b = float_array("b2", b2).astype(np.float64)
+    if a.shape != b.shape:
+        raise ValueError(f"the two scans have different shapes: {a.shape} and {b.shape}")
+    if not np.any(a != b):
+        raise ValueError("the two scans are identical: no noise can be estimated from them")
+    return a, b
+
+
+def snr(b1, b2) -> float:
+    """Signal-to-noise ratio from two scans of the same state, eq. (2.40):
+    ``1/2 ||b1 + b2|| / ||b2 - b1||``."""
+    a, b = _pair(b1, b2)
+    return float(0.5 * np.linalg.norm(a + b) / np.linalg.norm(b - a))
+
+
+def noise_sigma(b1, b2) -> float:
+    """Per-pixel standard deviation of the noise from two scans of the same state.
+
+    Eq. (2.41) writes sigma = 1/2 ||b1 + b2|| / SNR = ||b2 - b1||, a norm over all pixels; the
+    per-pixel standard deviation of one scan's noise is that norm over sqrt(2 n_pixels) (the
+    difference of two independent scans has twice the variance)."""
+    a, b = _pair(b1, b2)
+    return float(np.linalg.norm(b - a) / np.sqrt(2.0 * a.size))
+
+
+def relative_noise(b1, b2) -> float:
+    """Relative noise level ||n|| / ||b|| of one scan, = 1 / (sqrt 2 SNR)."""
+    return 1.0 / (np.sqrt(2.0) * snr(b1, b2))
+
+
+def discrepancy_target(b1, b2, tau: float = 1.05) -> float:
+    """Morozov's discrepancy principle: stop SART when epsilon (2.39) reaches tau times the
+    relative noise level of the data (tau slightly above 1)."""
+    if not tau >= 1.0:
+        raise ValueError("tau must be >= 1 (stopping below the noise level fits the noise)")
+    return tau * relative_noise(b1, b2)
+
+
+def _subsets(n_angles: int, subsets: int) -> list[np.ndarray]:
+    """Interleaved ordered subsets (angles k, k + S, k + 2S, ...), spreading each subset over
+    the whole arc, visited in bit-reversed-like order 0, S/2, S/4, 3S/4, ... for fast decay."""
+    order = []
+    def visit(lo, hi):
+        if hi - lo < 1:
+            return
+        mid = (lo + hi) // 2
+        order.append(mid)
+        visit(lo, mid)
+        visit(mid + 1, hi)
+    visit(0, subsets)
+    order = [0] + [k for k in order if k != 0]
+    return [np.arange(k, n_angles, subsets) for k in order]
+
+
+def _save_checkpoint(path, x, epsilon, iteration, fingerprint):
+    tmp = f"{path}.tmp"
+    with h5py.File(tmp, "w") as f:
+        f.create_dataset("iterate", data=x)
+        f.create_dataset("epsilon", data=np.asarray(epsilon, dtype=np.float64))
+        f.attrs["iteration"] = int(iteration)
+        f.attrs["fingerprint"] = fingerprint
+    os.replace(tmp, path)
+
+
+def _load_checkpoint(path, shape, fingerprint):
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("fingerprint", "") != fingerprint or f["iterate"].shape != tuple(shape):
+            raise ValueError(f"checkpoint {path} belongs to another reconstruction (other data, geometry or "
+                             "settings); delete it or give another checkpoint path")
+        return f["iterate"][...], list(f["epsilon"][...]), int(f.attrs["iteration"])
+
+
+def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int = 50, subsets: int = 1,
+         relaxation: float = 1.0, nonnegative: bool = True, target: float | None = None, stall: float = 1e-3,
+         x0: Volume | None = None, method: str = "jacobs", checkpoint=None, checkpoint_every: int = 5,
+         progress: bool = False) -> SartResult:
+    """Reconstruct a volume from projections with SART (``subsets = 1``) or OS-SART.
+
+    Parameters
+    ----------
+    projections : b of (2.38), shape ``geometry.projection_shape``.
+    geometry : the scan's geometry (a full scan, e.g. 352 angles over 360 degrees).
+    volume_like : the grid (shape, voxel size, origin, dtype) of the reconstruction.
+    iterations : most passes over all the data.
+    subsets : number of ordered subsets of angles (1 = SART; more converges faster per pass).
+    relaxation : lambda in (0, 2).
+    nonnegative : clip the iterate at 0 after each update.
+    target : stop when epsilon (2.39) <= target (see :func:`discrepancy_target`).
+    stall : stop when a pass improves epsilon by less than this fraction.
+    x0 : initial iterate (default 0).
+    checkpoint : HDF5 path; the iterate is saved there every ``checkpoint_every`` passes and at
+        the end, and a run with the same inputs resumes from it.
+    progress : show a tqdm bar.
+    """
+    t0 = time.perf_counter()
+    if not isinstance(volume_like, Volume):
+        raise TypeError(f"volume_like must be a grainlab.tomo.Volume, got {type(volume_like).__name__}")
+    vg = vector_geometry(geometry, volume_like.ndim)
+    b = check_projection_data("projections", projections, vg).astype(volume_like.dtype)
+    if int(iterations) < 1 or int(subsets) < 1 or int(subsets) > vg.n_angles:
+        raise ValueError(f"need iterations >= 1 and 1 <= subsets <= n_angles ({vg.n_angles})")
+    if not 0.0 < relaxation < 2.0:
+        raise ValueError(f"relaxation must lie in (0, 2), got {relaxation!r}")
+    if target is not None and not (np.isfinite(target) and target > 0):
+        raise ValueError(f"target must be a positive relative residual, got {target!r}")
+    norm_b = float(np.linalg.norm(b.astype(np.float64)))
+    if not norm_b > 0:
+        raise ValueError("the projections are all zero: nothing to reconstruct")
+    dtype = volume_like.dtype
+    grid = Volume(np.zeros(volume_like.shape, dtype=dtype), volume_like.voxel_size, volume_like.origin)
+    if x0 is not None:
+        if not isinstance(x0, Volume) or x0.shape != grid.shape:
+            raise ValueError("x0 must be a Volume on the grid of volume_like")
+        x = np.array(x0.data, dtype=dtype)
+    else:
+        x = np.zeros(grid.shape, dtype=dtype)
+
+    parts = _subsets(vg.n_angles, int(subsets))
+    geoms = [vg.select(idx) for idx in parts]
+    ones = Volume(np.ones(grid.shape, dtype=dtype), grid.voxel_size, grid.origin)
+    w_inv, v_inv = [], []
+    for g in geoms:
+        w = project(ones, g, method)
+        w_inv.append(np.where(w > 0, 1.0 / np.where(w > 0, w, 1), 0).astype(dtype))
+        v = backproject(np.ones(g.projection_shape, dtype=dtype), g, grid, method).data
+        v_inv.append(np.where(v > 0, 1.0 / np.where(v > 0, v, 1), 0).astype(dtype))
+
+    def epsilon_of(xx):
+        r = project(Volume(xx, grid.voxel_size, grid.origin), vg, method).astype(np.float64) - b
+        return float(np.linalg.norm(r) / norm_b)
+
+    fingerprint = f"{vg.projection_shape}|{grid.shape}|{subsets}|{relaxation}|{nonnegative}|{method}|" \
+                  f"{float(np.sum(b, dtype=np.float64)):.12e}|{float(np.sum(vg.det_center)):.12e}"
+    start = 0
+    if checkpoint is not None and os.path.exists(checkpoint):
+        x, eps, start = _load_checkpoint(checkpoint, grid.shape, fingerprint)
+        x = x.astype(dtype)
+    else:
+        eps = [epsilon_of(x)]
+    stopped = "iterations"
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=int(iterations), initial=start, desc="SART", unit="pass")
+    it = start
+    if target is not None and eps[-1] <= target:
+        stopped = "target"
+    else:
+        while it < int(iterations):
+            for g, idx, wi, vi in zip(geoms, parts, w_inv, v_inv):
+                r = b[idx] - project(Volume(x, grid.voxel_size, grid.origin), g, method)
+                x += (relaxation * vi) * backproject(r * wi, g, grid, method).data
+                if nonnegative:
+                    np.maximum(x, 0, out=x)
+            it += 1
+            eps.append(epsilon_of(x))
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(epsilon=f"{eps[-1]:.4f}")
+            if checkpoint is not None and (it % max(1, int(checkpoint_every)) == 0):
+                _save_checkpoint(checkpoint, x, eps, it, fingerprint)
+            if target is not None and eps[-1] <= target:
+                stopped = "target"
+                break
+            if eps[-2] - eps[-1] < stall * eps[-2]:
+                stopped = "stalled"
+                break
+    if bar is not None:
+        bar.close()
+    if checkpoint is not None:
+        _save_checkpoint(checkpoint, x, eps, it, fingerprint)
+    return SartResult(Volume(x, grid.voxel_size, grid.origin), eps, it, stopped, time.perf_counter() - t0)

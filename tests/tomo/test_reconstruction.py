@@ -1,0 +1,104 @@
+"""Tests of grainlab.tomo.reconstruction (SART / OS-SART, noise estimates (2.40)-(2.41)).
+
+Truth: a phantom volume whose projections are made by the same operator A (consistent data:
+SART must converge to it), Gaussian noise of known sigma (the estimators must find it within
+their sampling error), and an uninterrupted run (a resumed run must reproduce it bit for bit).
+"""
+import numpy as np
+import pytest
+
+from grainlab.tomo import Parallel3D, Volume, project
+from grainlab.tomo.phantoms import ellipsoid_volume
+from grainlab.tomo.reconstruction import discrepancy_target, noise_sigma, relative_noise, sart, snr
+
+
+@pytest.fixture(scope="module")
+def phantom():
+    shape = (20, 20, 20)
+    data = ellipsoid_volume(shape, 1.0, [6.0, 4.5, 3.5], center=[0.7, -0.4, 0.3], mu=1.0, supersample=2)
+    data += ellipsoid_volume(shape, 1.0, [2.5, 2.5, 2.5], center=[-4.0, 3.0, 4.5], mu=0.5, supersample=2)
+    vol = Volume(data.astype(np.float64), 1.0)
+    g = Parallel3D(1.0, (24, 30), np.linspace(0, 180, 40, endpoint=False))
+    return vol, g, project(vol, g)
+
+
+@pytest.mark.parametrize("subsets", [1, 8])
+def test_consistent_data_converge(phantom, subsets):
+    vol, g, b = phantom
+    like = Volume(np.zeros(vol.shape), 1.0)
+    r = sart(b, g, like, iterations=30, subsets=subsets, stall=0.0)
+    eps = np.array(r.epsilon)
+    assert eps[0] == pytest.approx(1.0)
+    # SART decreases the weighted residual every pass; the plain residual (2.39) follows it
+    assert np.all(np.diff(eps) < 0)
+    # after 30 passes (measured: SART eps 0.027, error 0.093; OS-SART(8) eps 0.0017, error 0.017);
+    # the bounds are about twice those: convergence, not a particular rate, is what is tested
+    assert eps[-1] < (0.004 if subsets == 8 else 0.05)
+    err = np.linalg.norm(r.volume.data - vol.data) / np.linalg.norm(vol.data)
+    assert err < (0.04 if subsets == 8 else 0.2)
+    assert r.volume.data.min() >= 0.0
+
+
+def test_os_sart_is_faster_per_pass(phantom):
+    vol, g, b = phantom
+    like = Volume(np.zeros(vol.shape), 1.0)
+    e1 = sart(b, g, like, iterations=5, subsets=1, stall=0.0).epsilon[-1]
+    e8 = sart(b, g, like, iterations=5, subsets=8, stall=0.0).epsilon[-1]
+    assert e8 < 0.5 * e1
+
+
+def test_discrepancy_stop(phantom):
+    vol, g, b = phantom
+    rng = np.random.default_rng(5)
+    sigma = 0.02 * float(b.max())
+    b1 = b + rng.normal(0, sigma, b.shape)
+    b2 = b + rng.normal(0, sigma, b.shape)
+    target = discrepancy_target(b1, b2, tau=1.05)
+    r = sart(b1, g, Volume(np.zeros(vol.shape), 1.0), iterations=100, subsets=8, target=target, stall=0.0)
+    assert r.stopped == "target"
+    assert r.epsilon[-1] <= target < r.epsilon[-2]
+
+
+def test_noise_estimates(rng):
+    b = rng.uniform(1.0, 2.0, size=(10, 40, 50))
+    sigma = 0.03
+    b1 = b + rng.normal(0, sigma, b.shape)
+    b2 = b + rng.normal(0, sigma, b.shape)
+    n = b.size
+    # sample std of n normal values: relative error ~ 1/sqrt(2 n); 5 of those
+    assert noise_sigma(b1, b2) == pytest.approx(sigma, rel=5 / np.sqrt(2 * n))
+    rel = sigma * np.sqrt(n) / np.linalg.norm(b)
+    assert relative_noise(b1, b2) == pytest.approx(rel, rel=5 / np.sqrt(2 * n) + 1e-3)
+    assert snr(b1, b2) == pytest.approx(1 / (np.sqrt(2) * rel), rel=5 / np.sqrt(2 * n) + 1e-3)
+    with pytest.raises(ValueError, match="identical"):
+        snr(b1, b1)
+    with pytest.raises(ValueError, match="different shapes"):
+        snr(b1, b2[:5])
+
+
+def test_checkpoint_resume_is_exact(phantom, tmp_path):
+    vol, g, b = phantom
+    like = Volume(np.zeros(vol.shape, dtype=np.float32), 1.0)
+    full = sart(b, g, like, iterations=6, subsets=4, stall=0.0)
+    ck = tmp_path / "sart.h5"
+    sart(b, g, like, iterations=3, subsets=4, stall=0.0, checkpoint=ck, checkpoint_every=1)
+    resumed = sart(b, g, like, iterations=6, subsets=4, stall=0.0, checkpoint=ck)
+    np.testing.assert_array_equal(resumed.volume.data, full.volume.data)
+    assert resumed.epsilon == full.epsilon
+    with pytest.raises(ValueError, match="another reconstruction"):
+        sart(b * 2, g, like, iterations=6, subsets=4, checkpoint=ck)
+
+
+def test_bad_input(phantom):
+    vol, g, b = phantom
+    like = Volume(np.zeros(vol.shape), 1.0)
+    with pytest.raises(ValueError, match="shape"):
+        sart(b[:3], g, like)
+    with pytest.raises(ValueError, match="relaxation"):
+        sart(b, g, like, relaxation=2.5)
+    with pytest.raises(ValueError, match="all zero"):
+        sart(np.zeros_like(b), g, like)
+    with pytest.raises(ValueError, match="NaN"):
+        sart(np.full_like(b, np.nan), g, like)
+    with pytest.raises(TypeError, match="Volume"):
+        sart(b, g, vol.data)
