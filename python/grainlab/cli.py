@@ -75,6 +75,32 @@ def _demo(args) -> int:
     return 0
 
 
+def _ddpc_experiment(args) -> int:
+    """The sec. 2.8 experiment on the synthetic scanner: Tables 2.3-2.5 (Markdown + JSON)."""
+    from grainlab.ddpc.experiment import ExperimentConfig, run_experiment, tables_markdown
+
+    out = args.output
+    md_path = os.path.join(out, "tables.md")
+    if _refuse_to_overwrite("grainlab ddpc experiment", (md_path, os.path.join(out, "results.json")),
+                            args.overwrite):
+        return 2
+    if args.quick:
+        config = ExperimentConfig(seed=args.seed, n_grains=min(args.grains, 5), binning=4, n_angles=96,
+                                  projection_study=(2, 4), photon_study=(), syringe_height=16.0, grid_height=17.6,
+                                  max_iterations=40)
+    else:
+        config = ExperimentConfig(seed=args.seed, n_grains=args.grains, binning=args.binning, n_angles=args.angles,
+                                  baselines=not args.no_baselines)
+    results = run_experiment(config, workdir=out, progress=not args.quiet, log=None if args.quiet else print)
+    text = tables_markdown(results)
+    with open(md_path, "w") as f:
+        f.write(text)
+    print(text)
+    print(json.dumps({"output": [md_path, os.path.join(out, "results.json"), os.path.join(out, "reference.h5")],
+                      "seconds": results["timing"]["total"]}))
+    return 0
+
+
 def _ddpc_demo(args) -> int:
     """D-DPC on a synthetic 3D sample: reference grains, 4 cone-beam projections of a moved
     state (gain/offset drift included), correlation, HDF5 result and a PNG of recovered vs
@@ -167,6 +193,18 @@ def main(argv=None) -> int:
     ddpc_sub = p.add_subparsers(dest="ddpc_command", required=True)
     add_ddpc_demo(ddpc_sub.add_parser("demo", help="correlate grain motions on a synthetic 3D sample; write HDF5 + PNG"),
                   "grainlab-ddpc-demo")
+    e = ddpc_sub.add_parser("experiment", help="the sec. 2.8 experiment on the synthetic scanner: SART, segmentation, "
+                                               "D-DPC with 4 projections, ID-Track / DV-DIC baselines (Tables 2.3-2.5)")
+    e.add_argument("--output", default="grainlab-experiment", help="output folder (default grainlab-experiment)")
+    e.add_argument("--binning", type=int, default=2, help="detector binning = voxel size / 0.112 mm (default 2; 1 = thesis)")
+    e.add_argument("--grains", type=int, default=15, help="grains in the syringe (default 15)")
+    e.add_argument("--angles", type=int, default=352, help="angles of the full scans over 360 degrees (default 352)")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--no-baselines", action="store_true", help="skip the scan-3 reconstruction and the baselines")
+    e.add_argument("--quick", action="store_true", help="a small version (5 grains, binning 4, 96 angles) for a smoke run")
+    e.add_argument("--quiet", action="store_true")
+    e.add_argument("--overwrite", action="store_true", help="replace tables.md / results.json")
+    e.set_defaults(func=_ddpc_experiment)
     p = sub.add_parser("tomo", help="tomography commands")
     tomo_sub = p.add_subparsers(dest="tomo_command", required=True)
     t = tomo_sub.add_parser("demo", help="project the built-in grain sample; write HDF5 + PNG")

@@ -70,6 +70,10 @@ def test_noise_estimates(rng):
     rel = sigma * np.sqrt(n) / np.linalg.norm(b)
     assert relative_noise(b1, b2) == pytest.approx(rel, rel=5 / np.sqrt(2 * n) + 1e-3)
     assert snr(b1, b2) == pytest.approx(1 / (np.sqrt(2) * rel), rel=5 / np.sqrt(2 * n) + 1e-3)
+    # a source drift between the scans (affine gray levels) is not noise when affine=True
+    drifted = 1.1 * b2 - 0.05
+    assert noise_sigma(b1, drifted, affine=True) == pytest.approx(1.1 * sigma, rel=5 / np.sqrt(2 * n) + 1e-3)
+    assert noise_sigma(b1, drifted) > 2 * sigma
     with pytest.raises(ValueError, match="identical"):
         snr(b1, b1)
     with pytest.raises(ValueError, match="different shapes"):

@@ -181,7 +181,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
               jacobian: str = "secant", max_iterations: int = 100, step_tolerance: float = 1e-9,
               rotation_tolerance_deg: float = 1e-7, cost_tolerance: float = 1e-15, sigma: float | None = None,
               fd_step: float = 1e-4, subrays: int = 1, linear_solver: str = "cg", cg_tolerance: float = 1e-10,
-              scale_rotations: bool = True, progress: bool = False) -> CorrelationResult:
+              scale_rotations: bool = True, fixed=None, progress: bool = False) -> CorrelationResult:
     """Measure the rigid motion of every grain from projections of the deformed state.
 
     Parameters
@@ -211,6 +211,9 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         (assembled sparse N, SuperLU), see :mod:`grainlab.ddpc.normal_equations`.
     cg_tolerance : relative residual at which CG stops.
     scale_rotations : solve for (u, w d) (Fig. 2.12, default) or for (u, w) unscaled.
+    fixed : boolean mask (n_grains, n_dofs) of unknowns held at their q0 value -- e.g. the
+        rotations in a first translation-only pass from a poor start, or the rotation of an
+        axisymmetric container about its axis, which the projections cannot see.
     progress : show a tqdm bar of the iterations.
     """
     t_start = time.perf_counter()
@@ -224,6 +227,10 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         raise ValueError(f"linear_solver must be one of {LINEAR_SOLVERS}, got {linear_solver!r}")
     q = grains._motion(q0).copy()
     nd = grains.n_dofs
+    if fixed is not None:
+        fixed = np.asarray(fixed)
+        if fixed.shape != q.shape or fixed.dtype != bool:
+            raise ValueError(f"fixed must be a boolean array of shape {q.shape}, got {fixed.dtype} {fixed.shape}")
     nt = grains.ndim
     n_q = q.size
     y = p_meas.ravel().astype(np.float64)
@@ -294,6 +301,8 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         # Unknowns whose Jacobian column vanishes (e.g. the translation along a single
         # parallel beam) are held fixed; their grains end "not observable".
         active = ne.active()
+        if fixed is not None:
+            active[:n_q] &= ~fixed.ravel()
         timing["linear_solve"] += time.perf_counter() - t0
         if not ne.diag.max() > 0:
             message = "the projections do not depend on any unknown (nothing observable)"

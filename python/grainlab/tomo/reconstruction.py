@@ -47,44 +47,52 @@ class SartResult:
     seconds: float = 0.0
 
 
-def _pair(b1, b2):
+def _pair(b1, b2, affine: bool = False):
     a = float_array("b1", b1).astype(np.float64)
     b = float_array("b2", b2).astype(np.float64)
     if a.shape != b.shape:
         raise ValueError(f"the two scans have different shapes: {a.shape} and {b.shape}")
     if not np.any(a != b):
         raise ValueError("the two scans are identical: no noise can be estimated from them")
+    if affine:
+        # a drift of the source between the scans is an affine change of the gray levels (2.42),
+        # not noise: fit b2 ~ alpha b1 + beta by least squares and compare b2 with the fit
+        m = np.stack([a.ravel(), np.ones(a.size)], axis=1)
+        coef, *_ = np.linalg.lstsq(m, b.ravel(), rcond=None)
+        a = (m @ coef).reshape(a.shape)
     return a, b
 
 
-def snr(b1, b2) -> float:
+def snr(b1, b2, affine: bool = False) -> float:
     """Signal-to-noise ratio from two scans of the same state, eq. (2.40):
-    ``1/2 ||b1 + b2|| / ||b2 - b1||``."""
-    a, b = _pair(b1, b2)
+    ``1/2 ||b1 + b2|| / ||b2 - b1||``.  With ``affine`` the first scan is first mapped onto the
+    second by the least-squares gray-level change alpha b1 + beta, so that a source drift
+    between the scans does not count as noise."""
+    a, b = _pair(b1, b2, affine)
     return float(0.5 * np.linalg.norm(a + b) / np.linalg.norm(b - a))
 
 
-def noise_sigma(b1, b2) -> float:
+def noise_sigma(b1, b2, affine: bool = False) -> float:
     """Per-pixel standard deviation of the noise from two scans of the same state.
 
     Eq. (2.41) writes sigma = 1/2 ||b1 + b2|| / SNR = ||b2 - b1||, a norm over all pixels; the
     per-pixel standard deviation of one scan's noise is that norm over sqrt(2 n_pixels) (the
-    difference of two independent scans has twice the variance)."""
-    a, b = _pair(b1, b2)
+    difference of two independent scans has twice the variance).  ``affine`` as in :func:`snr`."""
+    a, b = _pair(b1, b2, affine)
     return float(np.linalg.norm(b - a) / np.sqrt(2.0 * a.size))
 
 
-def relative_noise(b1, b2) -> float:
+def relative_noise(b1, b2, affine: bool = False) -> float:
     """Relative noise level ||n|| / ||b|| of one scan, = 1 / (sqrt 2 SNR)."""
-    return 1.0 / (np.sqrt(2.0) * snr(b1, b2))
+    return 1.0 / (np.sqrt(2.0) * snr(b1, b2, affine))
 
 
-def discrepancy_target(b1, b2, tau: float = 1.05) -> float:
+def discrepancy_target(b1, b2, tau: float = 1.05, affine: bool = False) -> float:
     """Morozov's discrepancy principle: stop SART when epsilon (2.39) reaches tau times the
     relative noise level of the data (tau slightly above 1)."""
     if not tau >= 1.0:
         raise ValueError("tau must be >= 1 (stopping below the noise level fits the noise)")
-    return tau * relative_noise(b1, b2)
+    return tau * relative_noise(b1, b2, affine)
 
 
 def _subsets(n_angles: int, subsets: int) -> list[np.ndarray]:

@@ -159,17 +159,31 @@ class Segmentation:
     def n_grains(self) -> int:
         return int(self.labels.max())
 
-    def grains(self, volume: Volume, with_container: bool = False):
-        """The labelled grains of ``volume`` (its gray levels inside each label) as a GrainSet;
-        ``with_container`` adds the container as one more body (label n + 1), so that D-DPC can
-        account for (and measure) its motion too."""
+    def grains(self, volume: Volume, with_container: bool = False, halo: int = 1):
+        """The labelled grains of ``volume`` (its gray levels inside each label) as a GrainSet.
+
+        ``halo`` grows every label by that many voxels into unlabelled, non-container voxels
+        (``skimage.segmentation.expand_labels``): the partial-volume rim that the threshold cut
+        off belongs to the grain and moves with it.  ``with_container`` adds one more body
+        (label n + 1) holding every other voxel of the reconstruction -- container wall and
+        residual background -- so that the model at q = 0 reprojects the whole reconstruction
+        and D-DPC can measure the container's motion too.
+        """
+        from skimage.segmentation import expand_labels
         from ..ddpc import GrainSet
-        lab = self.labels
+        if volume.shape != self.labels.shape:
+            raise ValueError(f"volume {volume.shape} and labels {self.labels.shape} differ in shape")
+        lab = self.labels.copy()
+        if halo > 0:
+            free = lab == 0
+            if self.container is not None:
+                free &= ~self.container
+            lab = np.where(free, expand_labels(lab, distance=int(halo)), lab).astype(np.int32)
         if with_container:
-            if self.container is None:
-                raise ValueError("this segmentation found no container")
-            lab = lab.copy()
-            lab[self.container & (lab == 0)] = self.n_grains + 1
+            rest = (lab == 0) & (volume.data > 0)
+            if not rest.any():
+                raise ValueError("nothing of the reconstruction lies outside the grains: no container body")
+            lab[rest] = self.n_grains + 1
         return GrainSet.from_labels(volume.data, lab, volume.voxel_size, volume.origin)
 
 
