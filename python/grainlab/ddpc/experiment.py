@@ -37,7 +37,7 @@ from ..tomo import scanner as sc
 from ..tomo.reconstruction import discrepancy_target, noise_sigma, relative_noise, sart, snr
 from ..tomo.segmentation import Segmentation, quality, segment
 from ..tomo.volume import Volume
-from .baselines import id_track, volume_registration
+from .baselines import global_shift, id_track, volume_registration
 from .correlate import correlate
 
 __all__ = ["ExperimentConfig", "run_experiment", "measure", "motion_table", "tables_markdown", "THESIS_TABLES"]
@@ -331,8 +331,11 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
     # -- baselines on scan 3 ------------------------------------------------------------------
     if config.baselines and "scan3" in rec:
         t0 = time.perf_counter()
-        it = id_track(s1.labels, rec["scan1"], seg["scan3"].labels, rec["scan3"], search_radius=0.6 * config.grain_size)
+        # ID-Track's search window follows the overall motion (phase correlation of the volumes)
+        it = id_track(s1.labels, rec["scan1"], seg["scan3"].labels, rec["scan3"], search_radius=0.5 * config.grain_size,
+                      guess=global_shift(rec["scan1"], rec["scan3"]))
         u_it = it.u[match]
+        paired = np.isfinite(u_it[:, 0])
         tick("id_track", t0)
         t0 = time.perf_counter()
         reg = volume_registration(rec["scan1"], s1.labels, rec["scan3"], search_voxels=3, guess="global")
@@ -344,9 +347,9 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
             q_reg[i, :3] += (r - np.eye(3)) @ (c_seg[i] - reg.centres[match[i]])
         good = reg.residual[match] < 0.05
         out["baselines"] = {
-            "idtrack": {"table": motion_table(np.nan_to_num(u_it), h), "paired": int(np.isfinite(u_it[:, 0]).sum()),
+            "idtrack": {"table": motion_table(u_it[paired], h) if paired.any() else None, "paired": int(paired.sum()),
                         "seconds": timing["id_track"],
-                        "error": motion_table(np.nan_to_num(u_it) - truth["scan3"][:, :3], h)},
+                        "error": motion_table(u_it[paired] - truth["scan3"][paired, :3], h) if paired.any() else None},
             "dvdic_all": {"table": motion_table(q_reg, h), "seconds": timing["dv_dic"],
                           "error": motion_table(q_reg - truth["scan3"], h),
                           "residual": reg.residual[match].tolist()},
@@ -384,17 +387,17 @@ def tables_markdown(results: dict) -> str:
         lines.append("")
     if "baselines" in results:
         b = results["baselines"]
-        lines += ["**Table 2.5 - scan 3, u [vox]: ours (thesis)**", "", "| method | u_x | u_y | u_z | s |",
-                  "|---|---|---|---|---|"]
-        rows = [("D-DPC", results["ddpc"]["scan3"]["table"], "scan3", results["ddpc"]["scan3"]["seconds"]),
+        lines += ["**Table 2.5 - scan 3, u [vox], mean (std) over grains: ours, then the thesis**", "",
+                  "| method | u_x | u_y | u_z | thesis u_x | thesis u_y | thesis u_z | wall [s] |",
+                  "|---|---|---|---|---|---|---|---|"]
+        rows = [("D-DPC (4 projections)", results["ddpc"]["scan3"]["table"], "scan3", results["ddpc"]["scan3"]["seconds"]),
                 ("DV-DIC (all)", b["dvdic_all"]["table"], "dvdic_all", b["dvdic_all"]["seconds"]),
                 (f"DV-DIC (residual < 5 %, {b['dvdic_good']['n']} grains)", b["dvdic_good"]["table"], "dvdic_good", None),
-                ("ID-Track", b["idtrack"]["table"], "idtrack", b["idtrack"]["seconds"])]
+                (f"ID-Track ({b['idtrack']['paired']} paired)", b["idtrack"]["table"], "idtrack", b["idtrack"]["seconds"])]
         for label, t, key, secs in rows:
-            th = THESIS_TABLES[key]["u_vox"]
-            cells = [f"{_fmt(p)} ({_fmt(r)})" if t else "-" for p, r in zip(t["u_vox"] if t else [None] * 3, th)]
-            lines.append(f"| {label} | " + " | ".join(cells) + f" | {secs:.1f} |" if secs is not None else
-                         f"| {label} | " + " | ".join(cells) + " | |")
+            ours = [_fmt(p) for p in t["u_vox"]] if t else ["-"] * 3
+            theirs = [_fmt(p) for p in THESIS_TABLES[key]["u_vox"]]
+            lines.append(f"| {label} | " + " | ".join(ours + theirs) + f" | {'' if secs is None else f'{secs:.1f}'} |")
         lines.append("")
     if "studies" in results:
         lines += ["**Accuracy of D-DPC on scan 3 (std over grains of the error)**", "",
