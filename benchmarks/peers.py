@@ -371,3 +371,70 @@ def skimage_radon(image_zx, voxel_size, geometry, origin=None, circle: bool = Fa
     :class:`SkimageRadonProjector`.
     """
     return SkimageRadonProjector(image_zx, voxel_size, geometry, origin=origin, circle=circle)()
+
+
+# --------------------------------------------------------------------------------------------
+# RTK SART (CPU)
+# --------------------------------------------------------------------------------------------
+class RTKSart:
+    """RTK's CPU SART / OS-SART (``rtk.SARTConeBeamReconstructionFilter``, Joseph forward and
+    back projectors) on grainlab data, set up once.
+
+    Parameters: ``projections`` (n_angles, rows, cols) in grainlab order, a grainlab
+    ``ConeBeam3D``, the grid (``shape`` [z, y, x], ``voxel_size``, ``origin`` = centre of voxel
+    0 or None to centre it), ``iterations`` (passes), ``projections_per_subset`` (1 = SART per
+    view; n_angles / S = OS-SART with S subsets), ``relaxation`` (lambda), ``positivity``.
+    ``run()`` reconstructs; ``result()`` is the volume as numpy [z, y, x] float32.
+    """
+
+    def __init__(self, projections, geometry, shape, voxel_size, origin=None, iterations: int = 10,
+                 projections_per_subset: int = 1, relaxation: float = 1.0, positivity: bool = True,
+                 threads=None):
+        import time
+
+        import itk
+        from itk import RTK as rtk
+
+        t0 = time.perf_counter()
+        set_itk_threads(threads)
+        proj, arr = _rtk_projection_image(geometry)
+        p = np.ascontiguousarray(projections, dtype=np.float32)
+        if p.shape != arr.shape:
+            raise ValueError(f"projections {p.shape} do not match the geometry {arr.shape}")
+        arr[...] = p
+        self._proj, self._proj_arr = proj, arr
+        h = _voxel_sizes(voxel_size, 3)
+        o = _origin(origin, np.array(tuple(shape)[::-1], dtype=np.float64), h)
+        self._vol_arr = np.zeros(tuple(shape), dtype=np.float32)
+        vol = itk.image_view_from_array(self._vol_arr)
+        vol.SetSpacing([float(v) for v in h])
+        vol.SetOrigin([float(v) for v in o])
+        vol.SetDirection(itk.matrix_from_array(np.eye(3)))
+        self._vol = vol
+        self.rtk_geometry = rtk_geometry(geometry)
+        ImageType = itk.Image[itk.F, 3]
+        f = rtk.SARTConeBeamReconstructionFilter[ImageType, ImageType].New()
+        f.SetInput(0, vol)
+        f.SetInput(1, proj)
+        f.SetGeometry(self.rtk_geometry)
+        f.SetNumberOfIterations(int(iterations))
+        f.SetNumberOfProjectionsPerSubset(int(projections_per_subset))
+        f.SetLambda(float(relaxation))
+        f.SetEnforcePositivity(bool(positivity))
+        # the flipped-u projection image (grainlab's column order) reads as a displaced detector
+        # to RTK's short-scan/offset weighting; the detector is centred, so no weighting is due
+        f.SetDisableDisplacedDetectorFilter(True)
+        # Joseph projectors (RTK's enum: 0 = Joseph for both)
+        f.SetForwardProjectionFilter(0)
+        f.SetBackProjectionFilter(0)
+        self.filter = f
+        self.setup_seconds = time.perf_counter() - t0
+
+    def run(self):
+        self.filter.Modified()
+        self.filter.Update()
+        return self.filter.GetOutput()
+
+    def result(self) -> np.ndarray:
+        import itk
+        return np.array(itk.array_view_from_image(self.filter.GetOutput()), dtype=np.float32, copy=True)
