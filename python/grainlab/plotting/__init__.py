@@ -1,5 +1,6 @@
 """Figures (matplotlib only lives here)."""
 from .ddpc import plot_motions
 from .tomo import plot_geometry, plot_projections
+from .experiment import plot_accuracy, plot_reconstruction
 
-__all__ = ["plot_projections", "plot_geometry", "plot_motions"]
+__all__ = ["plot_projections", "plot_geometry", "plot_motions", "plot_reconstruction", "plot_accuracy"]
