@@ -254,3 +254,24 @@ def test_result_independent_of_thread_count(rng, threads):
     for other in out[1:]:
         np.testing.assert_array_equal(other.q, out[0].q)
         assert other.cost == out[0].cost and other.iterations == out[0].iterations
+
+
+def test_fixed_unknowns_stay_and_the_rest_converge():
+    """``fixed`` holds unknowns at q0: with the true rotations given and held, the translations
+    alone are a zero of F and must be found to round-off; the held values never move."""
+    rng = np.random.default_rng(3)
+    vol, lab = syringe_sample(n_grains=4, size=40, seed=2)
+    gs = GrainSet.from_labels(vol.data.astype(np.float64), lab, voxel_size=1.0)
+    geo = ConeBeam3D(45.0, 90.0, 1.0, (100, 100), [0.0, 45.0, 90.0, 135.0])
+    q_true = small_motion(rng, gs.n_grains, 3)
+    p = gs.project(geo, q_true)
+    q0 = q_true.copy()
+    q0[:, :3] = 0.0
+    fixed = np.zeros_like(q0, dtype=bool)
+    fixed[:, 3:] = True
+    res = correlate(gs, geo, p, q0=q0, gray_affine=False, fixed=fixed)
+    assert res.converged, res.message
+    np.testing.assert_array_equal(res.q[:, 3:], q_true[:, 3:])
+    np.testing.assert_allclose(res.q[:, :3], q_true[:, :3], rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match="fixed must be a boolean array"):
+        correlate(gs, geo, p, fixed=np.zeros((2, 6), dtype=bool))
