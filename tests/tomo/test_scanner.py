@@ -165,3 +165,16 @@ def test_dense_pack_has_no_overlaps():
     assert s.n_grains == 27
     s.check_no_overlap()
     assert ellipsoid_pack(2, seed=1, irregular=True).n_grains == 8
+
+
+def test_detector_noise_statistics(rng):
+    # thesis detector model (3.16): sigma(G) = sqrt(0.6 G - 2230) + 3.66 on gray levels G; the
+    # dark level is noiseless there; var P = sigma^2 (1/frames + 1/flat_frames) / (G - D)^2
+    from grainlab.ddpc.noise import detector_sigma
+    g = Parallel3D(1.0, (50, 50), np.zeros(20))
+    far = Sample((Ellipsoid([1000.0, 0, 0], [0.1, 0.1, 0.1]),))
+    sc = Scanner(g, i0=30000.0, noise="detector", frames=2, flat_frames=8, dark=500.0, subrays=1)
+    p = sc.projections(far, rng, dtype=np.float64)
+    var = (p - p.mean(axis=0)).var(axis=0, ddof=1).mean()      # the flat's share is common to all angles
+    expected = detector_sigma(30500.0) ** 2 / 2 / 30000.0 ** 2
+    assert abs(var / expected - 1) < 5 * np.sqrt(2 / p.size) + 0.01
