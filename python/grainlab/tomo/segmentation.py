@@ -221,6 +221,10 @@ def segment(volume: Volume, kappa: float | None = None, diffusion_iterations: in
         cont = _drop_small(sk, cont, int(min_grain_voxels))
     dist = distance_map(binary)                         # in voxels: h is in voxels
     if h is None:
+        if region is None:
+            # the seeds only live on the foreground: count them on its bounding box (h-maxima
+            # are found by a reconstruction over the whole array, 40 times in choose_h)
+            region = ndimage.find_objects(binary.astype(np.int8))[0]
         h, _, _ = choose_h(dist, region, n_grains_in_region)
     markers = seeds(dist, h)
     if markers.max() == 0:
