@@ -320,11 +320,13 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
     for i0 in config.photon_study:
         noisy = dataclasses.replace(sparse_scanner, i0=float(i0))
         p = noisy.projections(state3, _rng(config, 5), intensity=config.scan3_intensity)
+        # the noise at this photon count, from two scans of the reference state (2.40)-(2.41)
         p_ref = noisy.projections(sample, _rng(config, 6))
-        sig = noise_sigma(p_ref, p1s, affine=True) if i0 != config.i0 else sigma
+        p_ref2 = noisy.projections(sample, _rng(config, 7))
+        sig = noise_sigma(p_ref, p_ref2, affine=True)
         res = measure(grains, g4, p[sel4], sig, container, config.max_iterations, subrays=config.subrays)
         err = res.q[match] - truth["scan3"]
-        study[f"photons_{i0:g}"] = {"snr": snr(p_ref, noisy.projections(sample, _rng(config, 7)), affine=True),
+        study[f"photons_{i0:g}"] = {"snr": snr(p_ref, p_ref2, affine=True), "sigma": sig,
                                    "error": motion_table(err, h), "message": res.message}
     out["studies"] = study
 
