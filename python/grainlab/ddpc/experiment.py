@@ -232,9 +232,11 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
     # -- reference reconstruction and segmentation ------------------------------------------
     _, truth_labels = sample.voxelise(like.shape, h, like.origin, supersample=1)
     truth_grains = np.where(truth_labels <= config.n_grains, truth_labels, 0)
+    # h of the seeds: every grain gets one seed, the thesis's rule; the user knows how many
+    # grains the sample holds (here: all of them, counted on the foreground's bounding box)
+    seg_key = json.dumps({"n_grains_in_region": int(config.n_grains), "container": True})
     if cached is not None:
         rec, seg, extra = cached
-        out.update(extra)
         if log:
             log(f"reconstructions reused from {ref_path}")
     else:
@@ -246,13 +248,6 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
         rec["scan1"] = r1.volume
         extra["sart_scan1"] = {"iterations": r1.iterations, "epsilon": r1.epsilon[-1], "stopped": r1.stopped,
                                "target": target, "seconds": r1.seconds}
-        t0 = time.perf_counter()
-        seg["scan1"] = segment(r1.volume, container=True)
-        tick("segment_scan1", t0)
-        q = quality(seg["scan1"].labels, truth_grains)
-        extra["segmentation"] = {"n_true": q.n_true, "n_found": q.n_found, "dice_min": float(q.dice.min()),
-                                 "dice_mean": float(q.dice.mean()), "over": q.over, "under": q.under,
-                                 "h": seg["scan1"].h, "threshold": seg["scan1"].threshold}
         if config.baselines:
             t0 = time.perf_counter()
             p3_full = scanner.projections(state3, _rng(config, 3), intensity=config.scan3_intensity)
@@ -261,12 +256,25 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
             r3 = sart(p3_full, geometry, like, iterations=config.sart_iterations, subsets=config.sart_subsets,
                       target=target, progress=progress)
             rec["scan3"] = r3.volume
-            seg["scan3"] = segment(r3.volume, container=True)
-            tick("sart_segment_scan3", t0)
+            tick("sart_scan3", t0)
             extra["sart_scan3"] = {"iterations": r3.iterations, "epsilon": r3.epsilon[-1], "stopped": r3.stopped}
-        out.update(extra)
+    if extra.get("segmentation_key") != seg_key:
+        seg = {}
+        for name in rec:
+            t0 = time.perf_counter()
+            try:
+                seg[name] = segment(rec[name], container=True, n_grains_in_region=config.n_grains)
+            except ValueError:          # no h gives that count: the stable plateau of choose_h
+                seg[name] = segment(rec[name], container=True)
+            tick(f"segment_{name}", t0)
+        q = quality(seg["scan1"].labels, truth_grains)
+        extra["segmentation"] = {"n_true": q.n_true, "n_found": q.n_found, "dice_min": float(q.dice.min()),
+                                 "dice_mean": float(q.dice.mean()), "over": q.over, "under": q.under,
+                                 "h": seg["scan1"].h, "threshold": seg["scan1"].threshold}
+        extra["segmentation_key"] = seg_key
         if ref_path:
             _save_reference(ref_path, config, rec, seg, extra)
+    out.update(extra)
 
     s1 = seg["scan1"]
     grains = s1.grains(rec["scan1"], with_container=True)
