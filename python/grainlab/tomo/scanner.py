@@ -26,6 +26,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .. import _core
 from .geometry import ConeBeam3D, Geometry, VectorGeometry
 from .phantoms import StarGrain, _discretise, _inside_quadric, _quadric_chord, random_star_grain
 from .projector import project
@@ -438,41 +439,16 @@ def sub_geometry(geometry: Geometry, subrays: int) -> VectorGeometry:
                           detector_shape=(rows * s, cols * s), source=vg.source, ray_direction=vg.ray_direction)
 
 
-def _sphere_footprint(vg: VectorGeometry, center, radius) -> np.ndarray:
-    """Per angle, the pixel rectangle [r0, r1) x [c0, c1) that contains the shadow of the ball
-    (center, radius): the corners of its bounding cube mapped onto the detector plane, plus a
-    pixel of margin."""
-    corners = center + radius * np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1], indexing="ij")).reshape(3, -1).T
-    normal = np.cross(vg.det_u, vg.det_v)                                    # (a, 3)
-    if vg.is_cone:
-        ray = corners[None, :, :] - vg.source[:, None, :]                    # (a, 8, 3)
-        t = np.einsum("ad,ad->a", vg.det_center - vg.source, normal)[:, None] / np.einsum("acd,ad->ac", ray, normal)
-        if np.any(t <= 0):                          # a corner behind the source: use the whole detector
-            t = np.where(t <= 0, np.nan, t)
-        hit = vg.source[:, None, :] + t[..., None] * ray
-    else:
-        dn = np.einsum("ad,ad->a", vg.ray_direction, normal)
-        t = np.einsum("acd,ad->ac", vg.det_center[:, None, :] - corners[None], normal) / dn[:, None]
-        hit = corners[None] + t[..., None] * vg.ray_direction[:, None, :]
-    rel = hit - vg.det_center[:, None, :]
-    uu = np.einsum("ad,ad->a", vg.det_u, vg.det_u)
-    vv = np.einsum("ad,ad->a", vg.det_v, vg.det_v)
-    uv = np.einsum("ad,ad->a", vg.det_u, vg.det_v)
-    ru = np.einsum("acd,ad->ac", rel, vg.det_u)
-    rv = np.einsum("acd,ad->ac", rel, vg.det_v)
-    det = (uu * vv - uv * uv)[:, None]
-    col = (vv[:, None] * ru - uv[:, None] * rv) / det
-    row = (uu[:, None] * rv - uv[:, None] * ru) / det
-    rows, cols = vg.detector_shape
-    out = np.empty((vg.n_angles, 4), dtype=np.int64)
-    with np.errstate(invalid="ignore"):
-        bad = ~np.all(np.isfinite(col) & np.isfinite(row), axis=1)
-        out[:, 0] = np.clip(np.floor(np.nanmin(row, axis=1) + (rows - 1) / 2) - 1, 0, rows)
-        out[:, 1] = np.clip(np.ceil(np.nanmax(row, axis=1) + (rows - 1) / 2) + 2, 0, rows)
-        out[:, 2] = np.clip(np.floor(np.nanmin(col, axis=1) + (cols - 1) / 2) - 1, 0, cols)
-        out[:, 3] = np.clip(np.ceil(np.nanmax(col, axis=1) + (cols - 1) / 2) + 2, 0, cols)
-    out[bad] = (0, rows, 0, cols)
-    return out
+def _ball_footprints(vg: VectorGeometry, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Per body and angle, the pixel rectangle [r0, r1) x [c0, c1) holding the shadow of the
+    ball (centre, radius): the grain-footprint kernel of D-DPC (``_core.tomo.grain_footprints``)
+    applied to each ball's bounding cube, written as a box of voxels of size h <= radius / 20
+    (a box at most h larger than the cube)."""
+    h = 0.05 * float(radii.min())
+    shapes = np.repeat(np.ceil(2 * radii / h).astype(np.int64)[:, None], 3, axis=1)
+    first = centres - (shapes - 1) / 2 * h                       # centre of each box's first voxel
+    return _core.tomo.grain_footprints(np.ascontiguousarray(shapes), np.ascontiguousarray(first),
+                                       np.ascontiguousarray(centres), [h] * 3, np.zeros((len(radii), 6)), vg)
 
 
 # -- the scanner -------------------------------------------------------------------------------------
@@ -559,6 +535,7 @@ class Scanner:
         out = np.empty((n, rows, cols))
         step = max(1, min(self.chunk_angles, _CHUNK_RAYS // (rows * cols * s * s)))
         stars = [b for b in sample.bodies if isinstance(b, StarBody)]
+        analytic = [b for b in sample.bodies if not isinstance(b, StarBody)]
         fine = [b.fine_volume(self.voxel_size / self.fine) for b in stars]
         for start in range(0, n, step):
             idx = np.arange(start, min(n, start + step))
@@ -567,11 +544,11 @@ class Scanner:
             o, d, t_max = o[..., 0, :], d[..., 0, :], t_max[..., 0]
             t_lo = 0.0 if sub.is_cone else -np.inf
             acc = np.zeros(o.shape[:-1])
-            for body in sample.bodies:
-                if isinstance(body, StarBody):
-                    continue
-                # only the detector rectangle the body's bounding sphere can shadow
-                for a, (r0, r1, c0, c1) in enumerate(_sphere_footprint(sub, body.center, body.bounding_radius)):
+            # only the detector rectangle each body's bounding ball can shadow
+            fps = _ball_footprints(sub, np.array([b.center for b in analytic]),
+                                   np.array([b.bounding_radius for b in analytic])) if analytic else []
+            for body, fp in zip(analytic, fps):
+                for a, (r0, r1, c0, c1) in enumerate(fp):
                     if r1 > r0 and c1 > c0:
                         win = (a, slice(r0, r1), slice(c0, c1))
                         tm = t_max[win] if np.ndim(t_max) else t_max
