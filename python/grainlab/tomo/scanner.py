@@ -85,6 +85,12 @@ class Ellipsoid:
     def volume(self) -> float:
         return float(4.0 / 3.0 * np.pi * np.prod(self.semi_axes))
 
+    def half_extents(self, frame=None) -> np.ndarray:
+        """Half-widths of the ellipsoid along the axes of ``frame`` (columns; default the sample
+        axes): sqrt(sum_k (M_ik s_k)^2) with M = frame^T rotation."""
+        m = self.rotation if frame is None else np.asarray(frame).T @ self.rotation
+        return np.sqrt(((m * self.semi_axes[None, :]) ** 2).sum(axis=1))
+
     def moved(self, translation, rotvec=None, about=None) -> "Ellipsoid":
         c, r = _moved_pose(self.center, self.rotation, translation, rotvec, about)
         return replace(self, center=c, rotation=r)
@@ -315,9 +321,7 @@ def _inside_tube(g, tube: Tube, gap: float) -> bool:
     loc = (g.center - tube.center) @ tube.rotation
     r = g.bounding_radius + gap
     if isinstance(g, Ellipsoid):
-        # exact extent of the ellipsoid along the local axes: sqrt(sum_k (R_ik s_k)^2)
-        m = tube.rotation.T @ g.rotation
-        ext = np.sqrt(((m * g.semi_axes[None, :]) ** 2).sum(axis=1)) + gap
+        ext = g.half_extents(tube.rotation) + gap             # exact, along the tube's axes
         # radial reach bounded by the larger horizontal extent
         radial = np.hypot(loc[0], loc[2]) + max(ext[0], ext[2])
         lo, hi = loc[1] - ext[1], loc[1] + ext[1]
@@ -354,7 +358,7 @@ def syringe(n_grains: int = 15, seed: int = 0, diameter: float = 10.0, height: f
         semi = grain_size / 2 * rng.uniform(1 - elongation, 1 + elongation, 3)
         rot = Rotation.random(random_state=rng).as_matrix()
         mu = rng.uniform(*mu_grain)
-        ext = np.sqrt(((rot * semi[None, :]) ** 2).sum(axis=1))      # extent along x, y, z
+        ext = Ellipsoid(np.zeros(3), semi, rot).half_extents()      # extent along x, y, z
         room = inner - max(ext[0], ext[2]) - 0.05
         if room <= 0:
             tries += 1
@@ -369,14 +373,13 @@ def syringe(n_grains: int = 15, seed: int = 0, diameter: float = 10.0, height: f
             y = cav_lo + ext[1] + 0.05
             while True:
                 e = Ellipsoid(np.array([r * np.cos(phi), y, r * np.sin(phi)]), semi, rot, mu)
-                ok = _inside_tube(e, tube, 0.05)
-                if ok and not any(_bodies_overlap(e, g, 0.05) for g in grains):
+                if _inside_tube(e, tube, 0.05) and not any(_bodies_overlap(e, g, 0.05) for g in grains):
                     break
                 y += 0.1
                 if y > cav_lo + height:
                     e = None
                     break
-            if e is not None and _inside_tube(e, tube, 0.05) and (best is None or e.center[1] < best.center[1]):
+            if e is not None and (best is None or e.center[1] < best.center[1]):
                 best = e
         if best is None:
             raise ValueError(f"could not place {n_grains} grains of {grain_size} mm in the syringe "
