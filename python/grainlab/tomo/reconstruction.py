@@ -184,9 +184,11 @@ def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int =
         v = backproject(np.ones(g.projection_shape, dtype=dtype), g, grid, method).data
         v_inv.append(np.where(v > 0, 1.0 / np.where(v > 0, v, 1), 0).astype(dtype))
 
-    def epsilon_of(xx):
-        r = project(Volume(xx, grid.voxel_size, grid.origin), vg, method).astype(np.float64) - b
-        return float(np.linalg.norm(r) / norm_b)
+    def reprojection(xx):
+        """A x over all angles and epsilon (2.39).  The next pass's first subset takes its rows
+        of A x from here: each pixel is computed alone, so they equal that subset's projection."""
+        ax = project(Volume(xx, grid.voxel_size, grid.origin), vg, method)
+        return ax, float(np.linalg.norm(ax.astype(np.float64) - b) / norm_b)
 
     fingerprint = f"{vg.projection_shape}|{grid.shape}|{subsets}|{relaxation}|{nonnegative}|{method}|" \
                   f"{float(np.sum(b, dtype=np.float64)):.12e}|{float(np.sum(vg.det_center)):.12e}"
@@ -194,8 +196,10 @@ def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int =
     if checkpoint is not None and os.path.exists(checkpoint):
         x, eps, start = _load_checkpoint(checkpoint, grid.shape, fingerprint)
         x = x.astype(dtype)
+        ax, _ = reprojection(x)
     else:
-        eps = [epsilon_of(x)]
+        ax, e0 = reprojection(x)
+        eps = [e0]
     stopped = "iterations"
     bar = None
     if progress:
@@ -206,13 +210,15 @@ def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int =
         stopped = "target"
     else:
         while it < int(iterations):
-            for g, idx, wi, vi in zip(geoms, parts, w_inv, v_inv):
-                r = b[idx] - project(Volume(x, grid.voxel_size, grid.origin), g, method)
+            for k, (g, idx, wi, vi) in enumerate(zip(geoms, parts, w_inv, v_inv)):
+                ax_sub = ax[idx] if k == 0 else project(Volume(x, grid.voxel_size, grid.origin), g, method)
+                r = b[idx] - ax_sub
                 x += (relaxation * vi) * backproject(r * wi, g, grid, method).data
                 if nonnegative:
                     np.maximum(x, 0, out=x)
             it += 1
-            eps.append(epsilon_of(x))
+            ax, e = reprojection(x)
+            eps.append(e)
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(epsilon=f"{eps[-1]:.4f}")
