@@ -82,11 +82,17 @@ def perona_malik(image, kappa: float, iterations: int = 10, dt: float | None = N
 def threshold(image, container: bool = False) -> float:
     """Otsu's threshold between background and grains; with ``container`` the upper of the two
     three-class Otsu thresholds, which leaves the container wall (intermediate attenuation) out."""
+    return _thresholds(image, container)[0]
+
+
+def _thresholds(image, container: bool) -> tuple[float, float | None]:
+    """(grain threshold, container threshold or None) from one Otsu / three-class Otsu."""
     sk = _skimage()
     img = float_array("image", image)
     if container:
-        return float(sk.filters.threshold_multiotsu(img, classes=3)[1])
-    return float(sk.filters.threshold_otsu(img))
+        low, high = sk.filters.threshold_multiotsu(img, classes=3)
+        return float(high), float(low)
+    return float(sk.filters.threshold_otsu(img)), None
 
 
 def distance_map(binary, voxel_size=1.0) -> np.ndarray:
@@ -209,14 +215,14 @@ def segment(volume: Volume, kappa: float | None = None, diffusion_iterations: in
         mad = np.median(np.abs(np.diff(img, axis=-1)))
         kappa = max(3.0 * 1.4826 * mad / np.sqrt(2.0), 1e-12 * max(1.0, float(np.abs(img).max())))
     filtered = perona_malik(img, kappa, diffusion_iterations) if diffusion_iterations > 0 else img
-    t = threshold(filtered, container) if thresh is None else float(thresh)
+    t_otsu, t_low = _thresholds(filtered, container) if (thresh is None or container) else (None, None)
+    t = t_otsu if thresh is None else float(thresh)
     binary = filtered > t
     binary = _drop_small(sk, binary, int(min_grain_voxels))
     if not binary.any():
         raise ValueError(f"no voxel above the threshold {t:.4g}: the segmentation yields no grain")
     cont = None
     if container:
-        t_low = float(sk.filters.threshold_multiotsu(filtered, classes=3)[0])
         cont = (filtered > t_low) & ~ndimage.binary_dilation(binary, iterations=1)
         cont = _drop_small(sk, cont, int(min_grain_voxels))
     dist = distance_map(binary)                         # in voxels: h is in voxels
