@@ -23,7 +23,7 @@ import tempfile
 import numpy as np
 
 from grainlab.ddpc.baselines import global_shift, id_track, volume_registration
-from grainlab.ddpc.experiment import ExperimentConfig, _load_reference
+from grainlab.ddpc.experiment import ExperimentConfig, load_reference
 
 from common import emit, median_time  # noqa: E402  (run as a script from benchmarks/)
 
@@ -45,9 +45,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     with open(os.path.join(args.workdir, "results.json")) as f:
         results = json.load(f)
-    cfg = ExperimentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in results["config"].items()})
+    cfg = ExperimentConfig.from_dict(results["config"])
     ref_path = os.path.join(args.workdir, "reference.h5")
-    loaded = _load_reference(ref_path, cfg)
+    loaded = load_reference(ref_path, cfg)
     if loaded is None or "scan3" not in loaded[0]:
         print("reference.h5 lacks scan 3 (run the experiment with baselines)", file=sys.stderr)
         return 2

@@ -42,22 +42,18 @@ drift. They are made **not** by the voxel model that D-DPC uses. The pipeline
 """),
     code(r"""
 import os, json, tempfile, time
-import numpy as np
 import matplotlib.pyplot as plt
 from IPython.display import Markdown, display
-from grainlab.ddpc.experiment import ExperimentConfig, run_experiment, tables_markdown, _load_reference
+from grainlab.ddpc.experiment import ExperimentConfig, run_experiment, tables_markdown, load_reference
 from grainlab.plotting import plot_accuracy, plot_reconstruction
 
 SMALL = os.environ.get("GRAINLAB_NOTEBOOK_SMALL") == "1"
 workdir = os.environ.get("GRAINLAB_EXPERIMENT") or tempfile.mkdtemp(prefix="grainlab-experiment-")
 if SMALL:
-    config = ExperimentConfig(n_grains=5, binning=4, n_angles=96, projection_study=(2, 4), photon_study=(),
-                              syringe_height=16.0, grid_height=17.6, max_iterations=40)
+    config = ExperimentConfig.quick()
 else:
     saved = os.path.join(workdir, "results.json")
-    config = (ExperimentConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                  for k, v in json.load(open(saved))["config"].items()})
-              if os.path.exists(saved) else ExperimentConfig())
+    config = ExperimentConfig.from_dict(json.load(open(saved))["config"]) if os.path.exists(saved) else ExperimentConfig()
 t0 = time.perf_counter()
 results = run_experiment(config, workdir=workdir, log=None)
 print(f"{workdir}: {time.perf_counter() - t0:.0f} s this time; binning {config.binning} "
@@ -75,7 +71,7 @@ above the noise. The segmentation is compared with the exact labels: each true g
 its best label, which yields the Dice coefficient and the splits and merges.
 """),
     code(r"""
-rec, seg, _ = _load_reference(os.path.join(workdir, "reference.h5"), config)
+rec, seg, _ = load_reference(os.path.join(workdir, "reference.h5"), config)
 plot_reconstruction(rec["scan1"], seg["scan1"].labels, seg["scan1"].container)
 plt.show()
 """),

@@ -85,9 +85,7 @@ def _ddpc_experiment(args) -> int:
                             args.overwrite):
         return 2
     if args.quick:
-        config = ExperimentConfig(seed=args.seed, n_grains=min(args.grains, 5), binning=4, n_angles=96,
-                                  projection_study=(2, 4), photon_study=(), syringe_height=16.0, grid_height=17.6,
-                                  max_iterations=40)
+        config = ExperimentConfig.quick(seed=args.seed, n_grains=args.grains)
     else:
         config = ExperimentConfig(seed=args.seed, n_grains=args.grains, binning=args.binning, n_angles=args.angles,
                                   baselines=not args.no_baselines)

@@ -40,7 +40,7 @@ from ..tomo.volume import Volume
 from .baselines import global_shift, id_track, volume_registration
 from .correlate import correlate
 
-__all__ = ["ExperimentConfig", "run_experiment", "measure", "motion_table", "tables_markdown", "THESIS_TABLES"]
+__all__ = ["ExperimentConfig", "run_experiment", "load_reference", "measure", "motion_table", "tables_markdown", "THESIS_TABLES"]
 
 #: Tables 2.3-2.5 of the thesis: mean (std) over the 15 grains.
 THESIS_TABLES = {
@@ -85,6 +85,18 @@ class ExperimentConfig:
     @property
     def voxel_size(self) -> float:
         return 0.112 * self.binning
+
+    @classmethod
+    def quick(cls, seed: int = 0, n_grains: int = 5) -> "ExperimentConfig":
+        """The small version (CLI ``--quick``, the notebook under the test suite): 5 grains in a
+        16 mm syringe, binning 4 (0.448 mm voxels), 96-angle scans, 2 and 4 projections."""
+        return cls(seed=seed, n_grains=min(n_grains, 5), binning=4, n_angles=96, projection_study=(2, 4),
+                   photon_study=(), syringe_height=16.0, grid_height=17.6, max_iterations=40)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ExperimentConfig":
+        """Back from ``dataclasses.asdict`` / ``results.json`` (lists become tuples)."""
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
     def key(self) -> str:
         d = dataclasses.asdict(self)
@@ -154,7 +166,9 @@ def _save_reference(path, config, rec, seg, extra):
     os.replace(tmp, path)
 
 
-def _load_reference(path, config):
+def load_reference(path, config):
+    """(reconstructions, segmentations, run figures) saved in ``reference.h5`` by
+    :func:`run_experiment`, or None if that file belongs to another configuration."""
     with h5py.File(path, "r") as f:
         if f.attrs.get("config", "") != config.key():
             return None
@@ -216,7 +230,7 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
     like = Volume(np.zeros((n_x, n_y, n_x), dtype=np.float32), h)
 
     ref_path = None if workdir is None else os.path.join(workdir, "reference.h5")
-    cached = _load_reference(ref_path, config) if ref_path and os.path.exists(ref_path) else None
+    cached = load_reference(ref_path, config) if ref_path and os.path.exists(ref_path) else None
 
     t0 = time.perf_counter()
     p1 = scanner.projections(sample, _rng(config, 1))
