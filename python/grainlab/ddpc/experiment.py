@@ -355,7 +355,8 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
     # -- baselines on scan 3 ------------------------------------------------------------------
     if config.baselines and "scan3" in rec:
         t0 = time.perf_counter()
-        # ID-Track's search window follows the overall motion (phase correlation of the volumes)
+        # ID-Track's search window follows the overall motion (phase correlation of the volumes);
+        # DV-DIC finds the same shift itself: each method's wall time includes its own start
         it = id_track(s1.labels, rec["scan1"], seg["scan3"].labels, rec["scan3"], search_radius=0.5 * config.grain_size,
                       guess=global_shift(rec["scan1"], rec["scan3"]))
         u_it = it.u[match]
