@@ -29,6 +29,7 @@ Method parse_method(const std::string& name) {
   if (name == "jacobs") return Method::jacobs;
   if (name == "siddon") return Method::siddon;
   if (name == "naive") return Method::naive;
+  if (name == "joseph") return Method::joseph;
   throw std::invalid_argument("unknown radiological-path method '" + name + "'");
 }
 
@@ -187,20 +188,22 @@ template <int D, class T>
 py::tuple grain_jacobian_d(const carray<T>& data, const carray<index_t>& offsets, const carray<index_t>& shapes,
                            const carray<double>& first_centres, const carray<double>& centres,
                            const std::vector<double>& h, const carray<double>& q, const py::object& geometry,
-                           int subrays, const std::optional<carray<double>>& secant_steps) {
+                           int subrays, const std::optional<carray<double>>& secant_steps,
+                           const std::string& method) {
   BoundGrains<D, T> gs(data, offsets, shapes, first_centres, centres, h);
   if (q.ndim() != 2 || q.shape(0) != gs.view.n_grains || q.shape(1) != kGrainDofs<D>)
     throw std::invalid_argument("q has the wrong shape");
   if (secant_steps && (secant_steps->ndim() != 1 || secant_steps->shape(0) != gs.view.n_grains))
     throw std::invalid_argument("secant_steps must hold one step per grain");
   const double* steps = secant_steps ? secant_steps->data() : nullptr;
+  const Method m = parse_method(method);
   BoundGeometry<D> geo(geometry);
   std::vector<Footprint> fp;
   std::vector<index_t> block_offsets;
   std::vector<double> values;
   {
     py::gil_scoped_release release;
-    grain_jacobian<D, T>(gs.view, q.data(), geo.view, subrays, steps, fp, block_offsets, values);
+    grain_jacobian<D, T>(gs.view, q.data(), geo.view, subrays, steps, fp, block_offsets, values, m);
   }
   carray<index_t> off(std::vector<py::ssize_t>{static_cast<py::ssize_t>(block_offsets.size())});
   std::copy(block_offsets.begin(), block_offsets.end(), off.mutable_data());
@@ -215,18 +218,21 @@ template <class T>
 py::tuple grain_jacobian_py(const carray<T>& data, const carray<index_t>& offsets, const carray<index_t>& shapes,
                             const carray<double>& first_centres, const carray<double>& centres,
                             const std::vector<double>& h, const carray<double>& q, const py::object& geometry,
-                            int subrays, const std::optional<carray<double>>& secant_steps) {
+                            int subrays, const std::optional<carray<double>>& secant_steps,
+                            const std::string& method) {
   if (shapes.ndim() == 2 && shapes.shape(1) == 3)
-    return grain_jacobian_d<3, T>(data, offsets, shapes, first_centres, centres, h, q, geometry, subrays, secant_steps);
+    return grain_jacobian_d<3, T>(data, offsets, shapes, first_centres, centres, h, q, geometry, subrays, secant_steps,
+                                  method);
   if (shapes.ndim() == 2 && shapes.shape(1) == 2)
-    return grain_jacobian_d<2, T>(data, offsets, shapes, first_centres, centres, h, q, geometry, subrays, secant_steps);
+    return grain_jacobian_d<2, T>(data, offsets, shapes, first_centres, centres, h, q, geometry, subrays, secant_steps,
+                                  method);
   throw std::invalid_argument("grain shapes must be (n, 2) or (n, 3)");
 }
 
 template <int D>
 carray<index_t> footprints_d(const carray<index_t>& shapes, const carray<double>& first_centres,
                              const carray<double>& centres, const std::vector<double>& h, const carray<double>& q,
-                             const py::object& geometry) {
+                             const py::object& geometry, const std::string& method) {
   const index_t n = shapes.shape(0);
   carray<index_t> offsets(std::vector<py::ssize_t>{n + 1});
   std::fill(offsets.mutable_data(), offsets.mutable_data() + n + 1, 0);
@@ -234,19 +240,22 @@ carray<index_t> footprints_d(const carray<index_t>& shapes, const carray<double>
   BoundGrains<D, double> gs(no_data, offsets, shapes, first_centres, centres, h);
   if (q.ndim() != 2 || q.shape(0) != n || q.shape(1) != kGrainDofs<D>) throw std::invalid_argument("q has the wrong shape");
   BoundGeometry<D> geo(geometry);
+  const Method m = parse_method(method);
   std::vector<Footprint> fp;
   {
     py::gil_scoped_release release;
-    fp = grain_footprints<D, double>(gs.view, grain_motions(gs.view, q.data()), geo.view);
+    fp = grain_footprints<D, double>(gs.view, grain_motions(gs.view, q.data()), geo.view, m);
   }
   return footprints_to_array(fp, n, geo.view.n_angles);
 }
 
 carray<index_t> footprints_py(const carray<index_t>& shapes, const carray<double>& first_centres,
                               const carray<double>& centres, const std::vector<double>& h, const carray<double>& q,
-                              const py::object& geometry) {
-  if (shapes.ndim() == 2 && shapes.shape(1) == 3) return footprints_d<3>(shapes, first_centres, centres, h, q, geometry);
-  if (shapes.ndim() == 2 && shapes.shape(1) == 2) return footprints_d<2>(shapes, first_centres, centres, h, q, geometry);
+                              const py::object& geometry, const std::string& method) {
+  if (shapes.ndim() == 2 && shapes.shape(1) == 3)
+    return footprints_d<3>(shapes, first_centres, centres, h, q, geometry, method);
+  if (shapes.ndim() == 2 && shapes.shape(1) == 2)
+    return footprints_d<2>(shapes, first_centres, centres, h, q, geometry, method);
   throw std::invalid_argument("grain shapes must be (n, 2) or (n, 3)");
 }
 
@@ -278,7 +287,9 @@ void def_typed(py::module_& m) {
   m.def("grain_jacobian", &grain_jacobian_py<T>, py::arg("data").noconvert(), py::arg("offsets"),
         py::arg("shapes"), py::arg("first_centres"), py::arg("centres"), py::arg("voxel_size"), py::arg("q"),
         py::arg("geometry"), py::arg("subrays"), py::arg("secant_steps") = py::none(),
-        "dP/dq per grain on its footprint, analytic or (secant_steps given) pixel-level central differences; "
+        py::arg("method") = "jacobs",
+        "dP/dq per grain on its footprint, analytic or (secant_steps given) pixel-level central differences, "
+        "of the chord model or (method 'joseph') of Joseph's interpolating model; "
         "returns (footprints, block offsets, values).");
 }
 
@@ -342,7 +353,7 @@ void bind_tomo(py::module_& m) {
   def_typed<float>(m);
   def_typed<double>(m);
   m.def("grain_footprints", &footprints_py, py::arg("shapes"), py::arg("first_centres"), py::arg("centres"),
-        py::arg("voxel_size"), py::arg("q"), py::arg("geometry"),
+        py::arg("voxel_size"), py::arg("q"), py::arg("geometry"), py::arg("method") = "jacobs",
         "Pixel rectangles [row0, row1, col0, col1) of each moved grain, shape (n_grains, n_angles, 4).");
   py::class_<PyBlockJacobian>(m, "BlockJacobian",
                               "Products with a grain Jacobian in the layout grain_jacobian returns.")

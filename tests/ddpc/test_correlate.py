@@ -142,6 +142,22 @@ def test_3d_star_grains_near_parallel_cone_from_rest():
     np.testing.assert_allclose(res.q, q_true, rtol=0, atol=1e-8)
 
 
+def test_3d_joseph_model_near_parallel_cone_from_rest_with_the_analytic_jacobian():
+    """The same situation with Joseph's interpolating model: its projection is continuous in q
+    with a bounded derivative, so the plain analytic Jacobian (no secant) brings every grain from
+    q = 0 to the exact motion, to round-off."""
+    rng = np.random.default_rng(3)
+    gs, size = star_pack(rng)
+    geo = ConeBeam3D(4.0 * size, 8.0 * size, 2.0, (int(1.2 * size) + 6,) * 2, [0.0, 45.0, 90.0, 135.0])
+    q_true = small_motion(rng, gs.n_grains, 3)
+    p = gs.project(geo, q_true, method="joseph")
+    res = correlate(gs, geo, p, gray_affine=False, method="joseph", jacobian="analytic")
+    assert res.converged, res.message
+    np.testing.assert_allclose(res.q, q_true, rtol=0, atol=1e-8)
+    with pytest.raises(ValueError, match="method"):
+        correlate(gs, geo, p, method="trilinear")
+
+
 def test_cg_and_direct_linear_solvers_agree(rng):
     """Matrix-free PCG (tolerance 1e-10) and SuperLU on the assembled N take the same steps to
     ~1e-10 relative, so the LM paths coincide and both end at the exact motion."""

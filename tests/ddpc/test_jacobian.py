@@ -5,13 +5,13 @@ import pytest
 import grainlab
 from grainlab.ddpc import GrainSet
 from grainlab.ddpc.jacobian import footprint_pixels
-from grainlab.tomo import ConeBeam3D, Fan2D, Parallel2D, Parallel3D
+from grainlab.tomo import ConeBeam3D, Fan2D, Parallel2D, Parallel3D, project
 from tests.ddpc.test_grains import blob_sample
 
 
-def fd_directional(gs, geo, q, dq, eps, subrays=1):
-    return ((gs.project(geo, q + eps * dq, subrays=subrays) - gs.project(geo, q - eps * dq, subrays=subrays))
-            / (2 * eps)).ravel()
+def fd_directional(gs, geo, q, dq, eps, subrays=1, method="jacobs"):
+    return ((gs.project(geo, q + eps * dq, subrays=subrays, method=method)
+             - gs.project(geo, q - eps * dq, subrays=subrays, method=method)) / (2 * eps)).ravel()
 
 
 @pytest.mark.parametrize("ndim,geometry", [
@@ -20,39 +20,57 @@ def fd_directional(gs, geo, q, dq, eps, subrays=1):
     (2, Fan2D(100.0, 160.0, 1.0, 70, [0.0, 50.0, 120.0])),
     (2, Parallel2D(0.9, 60, [22.5, 112.5])),
 ])
-def test_jacobian_matches_finite_differences(rng, ndim, geometry):
+@pytest.mark.parametrize("method", ["jacobs", "joseph"])
+def test_jacobian_matches_finite_differences(rng, ndim, geometry, method):
     shape = (24, 22, 26) if ndim == 3 else (30, 34)
     att, lab = blob_sample(rng, shape=shape, n=3, radius=4.0)
     gs = GrainSet.from_labels(att, lab, voxel_size=1.0)
     nd = gs.n_dofs
     q = rng.uniform(-1, 1, size=(gs.n_grains, nd))
     q[:, ndim:] *= 0.3                              # rotations up to ~17 degrees
-    jac = gs.jacobian(geometry, q)
+    jac = gs.jacobian(geometry, q, method=method)
     assert jac.shape == (int(np.prod(geometry.projection_shape)), gs.n_grains * nd)
     # P is piecewise linear in the crossing parameters, smooth in q except on rays through voxel
     # edges (a set of measure zero); with eps = 1e-6 the central difference has O(eps^2)
     # truncation and O(eps_mach * P / eps) ~ 1e-9 round-off, so directional derivatives over
-    # the whole projection agree to ~1e-7 relative.
+    # the whole projection agree to ~1e-7 relative.  Joseph's P is piecewise smooth in the same
+    # way, its gradient jumping where a sample crosses a line of voxel centres -- every sample of
+    # every ray, a denser set of kinks (one pixel in ~1e4 within reach of eps = 1e-6 here), so
+    # its step is eps = 1e-7 (round-off ~1e-16 * P / eps ~ 3e-8 per pixel).
+    fd_eps = 1e-6 if method == "jacobs" else 1e-7
     for _ in range(4):
         dq = rng.normal(size=q.shape)
-        fd = fd_directional(gs, geometry, q, dq, 1e-6)
+        fd = fd_directional(gs, geometry, q, dq, fd_eps, method=method)
         an = jac @ dq.ravel()
         assert np.linalg.norm(an - fd) <= 1e-6 * np.linalg.norm(fd)
     # each column, too (translation and rotation of one grain)
     for col in range(0, gs.n_grains * nd, 2):
         dq = np.zeros(q.size)
         dq[col] = 1.0
-        fd = fd_directional(gs, geometry, q, dq.reshape(q.shape), 1e-6)
+        fd = fd_directional(gs, geometry, q, dq.reshape(q.shape), fd_eps, method=method)
         an = jac[:, col].toarray().ravel()
         assert np.linalg.norm(an - fd) <= 1e-6 * max(np.linalg.norm(fd), 1e-12)
 
 
-def test_jacobian_sparsity_is_the_footprint(rng):
+@pytest.mark.parametrize("method", ["jacobs", "joseph"])
+def test_jacobian_sparsity_is_the_footprint(rng, method):
     att, lab = blob_sample(rng, n=4)
+    # the grains fill their boxes to the faces, where Joseph's interpolant reaches half a voxel out
+    att = np.where(lab > 0, att + 0.5, 0.0)
     gs = GrainSet.from_labels(att, lab, voxel_size=1.0)
     geo = ConeBeam3D(120.0, 200.0, 1.2, (40, 44), [0.0, 60.0])
-    jac = gs.jacobian(geo).tocsc()
-    fp = gs.footprints(geo)
+    q = rng.uniform(-0.7, 0.7, size=(gs.n_grains, 6))
+    q[:, 3:] *= 0.2
+    jac = gs.jacobian(geo, q, method=method).tocsc()
+    fp = gs.footprints(geo, q, method=method)
+    # the footprint holds every pixel a grain's projection reaches: each grain alone at q = 0,
+    # projected by the volume projector, which traces every ray (no footprint)
+    fp0 = gs.footprints(geo, method=method)
+    for g in range(gs.n_grains):
+        p = project(gs.select([g]).reference_volume(), geo, method)
+        a, i, j = np.nonzero(p)
+        assert a.size > 0
+        assert np.all((i >= fp0[g, a, 0]) & (i < fp0[g, a, 1]) & (j >= fp0[g, a, 2]) & (j < fp0[g, a, 3]))
     rows, cols = geo.detector_shape
     for g in range(gs.n_grains):
         for k in range(6):
@@ -76,7 +94,8 @@ def test_jacobian_thread_count_independent(rng, threads):
 
 
 @pytest.mark.parametrize("ndim", [2, 3])
-def test_integrated_beam_jacobian_matches_finite_differences(rng, ndim):
+@pytest.mark.parametrize("method", ["jacobs", "joseph"])
+def test_integrated_beam_jacobian_matches_finite_differences(rng, ndim, method):
     """P = -log(mean_s exp(-P_s)) (3.27): the derivative weighs each sub-ray by its share of the
     intensity, with P_s summed over all grains first (grains overlap in these projections)."""
     if ndim == 3:
@@ -88,13 +107,13 @@ def test_integrated_beam_jacobian_matches_finite_differences(rng, ndim):
     gs = GrainSet.from_labels(0.3 * att, lab, voxel_size=1.0)   # attenuation where exp(-P) matters
     q = rng.uniform(-1, 1, size=(gs.n_grains, gs.n_dofs))
     q[:, ndim:] *= 0.3
-    jac = gs.jacobian(geo, q, subrays=3)
-    lumped = gs.jacobian(geo, q)
+    jac = gs.jacobian(geo, q, subrays=3, method=method)
+    lumped = gs.jacobian(geo, q, method=method)
     # 9 sub-rays per pixel put 9x more rays near a voxel edge within reach of the difference
     # step than the lumped test; eps = 1e-7 keeps kinks out (round-off ~ 1e-16 * P / eps ~ 1e-8).
     for _ in range(3):
         dq = rng.normal(size=q.shape)
-        fd = fd_directional(gs, geo, q, dq, 1e-7, subrays=3)
+        fd = fd_directional(gs, geo, q, dq, 1e-7, subrays=3, method=method)
         assert np.linalg.norm(jac @ dq.ravel() - fd) <= 1e-6 * np.linalg.norm(fd)
         # and it is not the lumped-beam derivative
         assert np.linalg.norm(lumped @ dq.ravel() - fd) > 1e-3 * np.linalg.norm(fd)

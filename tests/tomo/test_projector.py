@@ -144,7 +144,7 @@ def test_float32_matches_float64(rng):
 
 # ---- adjoint ----------------------------------------------------------------------------
 
-@pytest.mark.parametrize("ndim,method", NDIM_METHODS)
+@pytest.mark.parametrize("ndim,method", NDIM_METHODS + [(2, "joseph"), (3, "joseph")])
 @pytest.mark.parametrize("cone", [False, True])
 def test_adjoint_dot_product(rng, ndim, cone, method):
     vol = random_volume(rng, ndim, voxel=1.1 if method == "naive" else None)
@@ -174,7 +174,7 @@ def test_backprojection_of_one_ray_is_its_chords(rng):
 # ---- threads ----------------------------------------------------------------------------
 
 @pytest.mark.skipif(not grainlab.has_openmp(), reason="built without OpenMP")
-@pytest.mark.parametrize("method", ["jacobs", "siddon"])
+@pytest.mark.parametrize("method", ["jacobs", "siddon", "joseph"])
 def test_thread_count_independence(rng, threads, method):
     vol = random_volume(rng, 3, np.float32, shape=(20, 24, 22))
     geo = random_vector_geometry(rng, 3, n_angles=10, det=(17, 19), cone=True)
@@ -262,7 +262,7 @@ def test_bad_geometries_and_arguments():
     with pytest.raises(ValueError, match="2D only"):
         project(vol, Parallel3D(1.0, (4, 4), [0.0]), method="naive")
     with pytest.raises(ValueError, match="method must be"):
-        project(vol, Parallel3D(1.0, (4, 4), [0.0]), method="joseph")
+        project(vol, Parallel3D(1.0, (4, 4), [0.0]), method="trilinear")
     with pytest.raises(ValueError, match="subrays"):
         project(vol, Parallel3D(1.0, (4, 4), [0.0]), subrays=0)
     with pytest.raises(ValueError, match="cannot project"):
@@ -333,3 +333,114 @@ def test_face_aligned_rays_follow_one_convention(method):
     np.testing.assert_allclose(p.sum(axis=1), 3600.0, rtol=1e-14)
     np.testing.assert_allclose(p, project(vol, geo, "jacobs"), rtol=0, atol=1e-12)
     assert set(np.unique(p)) == {0.0, 60.0}
+
+
+# ---- Joseph's interpolating model ---------------------------------------------------------
+
+def _parallel_rays_through(points, direction, ndim):
+    """One parallel-beam angle whose pixel centres are ``points`` (a 1 x n detector row)."""
+    n = len(points)
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    if ndim == 3:
+        # pixel (0, j) at det_center + (j - (n - 1)/2) u: points must be evenly spaced
+        u = points[1] - points[0]
+        centre = points[0] + 0.5 * (n - 1) * u
+        v = np.cross(d, u)
+        v /= np.linalg.norm(v)
+        return VectorGeometry(det_center=centre[None], det_u=u[None], det_v=v[None], detector_shape=(1, n),
+                              ray_direction=d[None])
+    u = points[1] - points[0]
+    centre = points[0] + 0.5 * (n - 1) * u
+    return VectorGeometry(det_center=centre[None], det_u=u[None], detector_shape=(n,), ray_direction=d[None])
+
+
+@pytest.mark.parametrize("ndim", [2, 3])
+def test_joseph_is_exact_for_linear_attenuation(rng, ndim):
+    """mu = a + b . x sampled at the voxel centres.  In-plane (bi)linear interpolation reproduces
+    a linear field exactly, and one sample per slab of length L = h_m / |d_m| is the midpoint
+    rule, exact for the linear variation along the ray; so on rays whose in-plane coordinates
+    stay between the first and last voxel centres, Joseph's sum is the exact integral of mu over
+    the grid's slab along the major axis m, to round-off."""
+    shape = (14, 12, 16) if ndim == 3 else (14, 16)
+    voxel = rng.uniform(0.7, 1.3, size=ndim)
+    vol = Volume(np.zeros(shape), voxel, origin=rng.uniform(-8, -6, size=ndim))
+    a, b = 2.0, rng.uniform(-0.1, 0.1, size=ndim)
+    n_xyz = shape[::-1]
+    centres = np.stack(np.meshgrid(*[vol.origin[c] + np.arange(n_xyz[c]) * voxel[c] for c in range(ndim)],
+                                   indexing="ij"), axis=-1)   # axes (x, [y,] z), points (x, [y,] z)
+    vol.data[...] = (a + centres @ b).transpose()             # data is [z, [y,] x]
+    m = ndim - 1                                           # the major axis: z
+    d = np.zeros(ndim)
+    d[m] = 1.0
+    d[:m] = rng.uniform(-0.15, 0.15, size=m)
+    d /= np.linalg.norm(d)
+    # ray points on the mid-plane of z, far enough from the side faces to stay inside the centres
+    mid = 0.5 * (vol.lower + vol.upper)
+    n_rays = 5
+    pts = np.repeat(mid[None], n_rays, axis=0)
+    pts[:, 0] += np.linspace(-2.0, 2.0, n_rays) * voxel[0]
+    geo = _parallel_rays_through(pts, d, ndim)
+    p = project(vol, geo, "joseph").ravel()
+    # exact: integral of a + b . (o + t d) over t in [t_lo, t_hi] where x_m spans [lower_m, upper_m]
+    t_lo = (vol.lower[m] - pts[:, m]) / d[m]
+    t_hi = (vol.upper[m] - pts[:, m]) / d[m]
+    exact = (a + pts @ b) * (t_hi - t_lo) + (b @ d) * (t_hi ** 2 - t_lo ** 2) / 2
+    # the in-plane coordinates stay > 1 voxel inside the first/last centres (slopes <= 0.15 over
+    # <= 8 voxels of half-depth): every sample interpolates interior voxels
+    np.testing.assert_allclose(p, exact, rtol=1e3 * F64)
+
+
+def test_joseph_projection_of_a_grain_varies_linearly_with_a_shift_between_centres():
+    """Rays perpendicular to e_y at the heights of voxel centres: a shift s in [0, 1] voxel along
+    y moves every sample linearly between two centres, so Joseph's projection is (1 - s) P(0) +
+    s P(1) exactly, P(1) being the grain re-indexed by one voxel (independent of the model's
+    motion code).  The chord model's projection of the same shift is a staircase: unchanged
+    until the voxel rows switch (the blind spot of sec. 3.3)."""
+    from grainlab.ddpc import GrainSet
+    rng = np.random.default_rng(5)
+    att = rng.uniform(0.5, 1.0, size=(9, 8, 10))           # z, y, x
+    lab = np.zeros_like(att, dtype=np.int32)
+    lab[2:7, 2:6, 2:8] = 1
+    att = np.where(lab > 0, att, 0.0)
+    gs = GrainSet.from_labels(att, lab, voxel_size=1.0)
+    shifted = GrainSet.from_labels(np.roll(att, 1, axis=1), np.roll(lab, 1, axis=1), voxel_size=1.0)
+    geo = Parallel3D(1.0, (8, 14), [0.0, 37.0, 90.0])       # rows at y = -3.5 .. 3.5
+    # put the rows on voxel-centre heights: the grain's centres are at y = j - 3.5 as well
+    assert np.allclose(gs.centres[0][1] - shifted.centres[0][1], -1.0)
+    q1 = np.zeros((1, 6))
+    q_shift = shifted.centres[0] - gs.centres[0]
+    q1[0, :3] = q_shift                                      # gs moved onto the shifted copy
+    p0 = gs.project(geo, method="joseph")
+    p1 = shifted.project(geo, q=np.zeros((1, 6)), method="joseph")
+    np.testing.assert_allclose(gs.project(geo, q1, method="joseph"), p1, atol=1e-12)
+    for s in (0.25, 0.5, 0.8):
+        q = np.zeros((1, 6))
+        q[0, 1] = s
+        np.testing.assert_allclose(gs.project(geo, q, method="joseph"), (1 - s) * p0 + s * p1, atol=1e-12)
+    # the chord model does not move at all for the first quarter of a voxel at 0 and 90 degrees
+    q = np.zeros((1, 6))
+    q[0, 1] = 0.25
+    chord = gs.project(geo, q)
+    np.testing.assert_array_equal(chord[[0, 2]], gs.project(geo)[[0, 2]])
+
+
+def test_joseph_agrees_with_the_chord_model_on_a_smooth_phantom():
+    """Both models converge to the line integrals of the underlying smooth function as the grid
+    is refined: a Gaussian blob sampled on grids of 24 and 48 voxels, compared with its exact
+    projection (a 2D Gaussian).  The chord model is O(h) off on a sampled field (it integrates a
+    piecewise-constant image), Joseph's interpolant O(h^2); so Joseph is closer, and its error
+    drops by about 4x per halving of h."""
+    sigma_b = 2.0
+    errs = {"jacobs": [], "joseph": []}
+    geo = Parallel2D(0.25, 81, [0.0, 30.0, 71.0])
+    t = (np.arange(81) - 40) * 0.25
+    exact = np.sqrt(2 * np.pi) * sigma_b * np.exp(-t ** 2 / (2 * sigma_b ** 2))
+    for n in (24, 48):
+        h = 24.0 / n
+        x = (np.arange(n) - (n - 1) / 2) * h
+        xx, zz = np.meshgrid(x, x, indexing="xy")
+        vol = Volume(np.exp(-(xx ** 2 + zz ** 2) / (2 * sigma_b ** 2)), h)
+        for method in errs:
+            errs[method].append(np.abs(project(vol, geo, method) - exact[None]).max())
+    assert errs["joseph"][1] < errs["jacobs"][1]
+    assert errs["joseph"][0] / errs["joseph"][1] > 3.0     # second order: ~4

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..tomo.geometry import Geometry
-from ..tomo.projector import check_projection_data, vector_geometry
+from ..tomo.projector import check_method, check_projection_data, vector_geometry
 from .grains import GrainSet
 from .normal_equations import LINEAR_SOLVERS, NormalEquations
 
@@ -181,7 +181,8 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
               jacobian: str = "secant", max_iterations: int = 100, step_tolerance: float = 1e-9,
               rotation_tolerance_deg: float = 1e-7, cost_tolerance: float = 1e-15, sigma: float | None = None,
               fd_step: float = 1e-4, subrays: int = 1, linear_solver: str = "cg", cg_tolerance: float = 1e-10,
-              scale_rotations: bool = True, fixed=None, progress: bool = False) -> CorrelationResult:
+              scale_rotations: bool = True, fixed=None, method: str = "jacobs",
+              progress: bool = False) -> CorrelationResult:
     """Measure the rigid motion of every grain from projections of the deformed state.
 
     Parameters
@@ -214,6 +215,12 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     fixed : boolean mask (n_grains, n_dofs) of unknowns held at their q0 value -- e.g. the
         rotations in a first translation-only pass from a poor start, or the rotation of an
         axisymmetric container about its axis, which the projections cannot see.
+    method : the projection model of the grains (:meth:`GrainSet.project`): ``"jacobs"`` (the
+        thesis's chord model, default) or ``"joseph"``, the interpolated voxel image.  The chord
+        model's projection of a grain moving along a direction the rays barely cross voxel faces
+        in (the rotation axis of a near-parallel beam) is a staircase of sub-voxel steps, which
+        caps the accuracy there (sec. 3.3); Joseph's is continuous with a bounded derivative,
+        so its analytic Jacobian serves from the start.
     progress : show a tqdm bar of the iterations.
     """
     t_start = time.perf_counter()
@@ -223,6 +230,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     p_meas = check_projection_data("projections", projections, vg)
     if jacobian not in JACOBIANS:
         raise ValueError(f"jacobian must be one of {JACOBIANS}, got {jacobian!r}")
+    method = check_method(method, grains.ndim, grains.voxel_size)
     if linear_solver not in LINEAR_SOLVERS:
         raise ValueError(f"linear_solver must be one of {LINEAR_SOLVERS}, got {linear_solver!r}")
     q = grains._motion(q0).copy()
@@ -239,7 +247,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     a, b = 1.0, 0.0
 
     def residual(qq, aa, bb):
-        return grains.project(geometry, qq, subrays=subrays).ravel().astype(np.float64) - (aa * y + bb)
+        return grains.project(geometry, qq, method=method, subrays=subrays).ravel().astype(np.float64) - (aa * y + bb)
 
     h_vox = float(np.max(grains.voxel_size))
     adaptive = jacobian == "secant"
@@ -250,8 +258,8 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
 
     def jac(qq):
         if jacobian == "analytic":
-            return grains.block_jacobian(geometry, qq, subrays=subrays)
-        return grains.block_jacobian(geometry, qq, subrays=subrays, secant_step=steps)
+            return grains.block_jacobian(geometry, qq, subrays=subrays, method=method)
+        return grains.block_jacobian(geometry, qq, subrays=subrays, secant_step=steps, method=method)
 
     n_unknowns = n_q + (2 if gray_affine else 0)
     r = residual(q, a, b)

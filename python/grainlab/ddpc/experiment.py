@@ -80,6 +80,8 @@ class ExperimentConfig:
     grain_size: float = 4.0
     max_iterations: int = 60
     subrays: int = 1
+    method: str = "jacobs"
+    jacobian: str = "secant"
     baselines: bool = True
 
     @property
@@ -100,7 +102,7 @@ class ExperimentConfig:
 
     def key(self) -> str:
         d = dataclasses.asdict(self)
-        for k in ("ddpc_angles", "projection_study", "photon_study", "max_iterations", "baselines", "subrays",
+        for k in ("ddpc_angles", "projection_study", "photon_study", "max_iterations", "baselines", "subrays", "method", "jacobian",
                   "rotation_max_deg", "scan2_intensity"):
             d.pop(k)
         return json.dumps(d, sort_keys=True)
@@ -116,7 +118,8 @@ def motion_table(q, voxel_size: float) -> dict:
 
 
 def measure(grains, geometry, projections, sigma: float | None, container: int | None = None,
-            max_iterations: int = 60, q0=None, subrays: int = 1):
+            max_iterations: int = 60, q0=None, subrays: int = 1, method: str = "jacobs",
+            jacobian: str = "secant"):
     """D-DPC from q0 (default 0) in two passes: translations only (rotations held), then all
     dofs.  A poor start is mostly a translation; letting rotations move before the grains sit
     near their footprints invites secondary minima (Fig. 2.11).  ``container``: index of an
@@ -126,9 +129,10 @@ def measure(grains, geometry, projections, sigma: float | None, container: int |
     if container is not None:
         hold[container, 4] = True
     first = correlate(grains, geometry, projections, q0=q0, sigma=sigma, max_iterations=max_iterations,
-                      fixed=hold | np.array([False, False, False, True, True, True]), subrays=subrays)
+                      fixed=hold | np.array([False, False, False, True, True, True]), subrays=subrays,
+                      method=method, jacobian=jacobian)
     second = correlate(grains, geometry, projections, q0=first.q, sigma=sigma, max_iterations=max_iterations,
-                       fixed=hold, subrays=subrays)
+                       fixed=hold, subrays=subrays, method=method, jacobian=jacobian)
     second.timing["first_pass_seconds"] = first.seconds
     second.timing["first_pass_iterations"] = first.iterations
     second.seconds += first.seconds
@@ -316,7 +320,8 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
     ddpc = {}
     for name, p in (("scan2", p2), ("scan3", p3), ("scan4", p4)):
         t0 = time.perf_counter()
-        res = measure(grains, g4, p[sel4], sigma, container, config.max_iterations, subrays=config.subrays)
+        res = measure(grains, g4, p[sel4], sigma, container, config.max_iterations, subrays=config.subrays,
+                      method=config.method, jacobian=config.jacobian)
         tick(f"ddpc_{name}", t0)
         q = res.q[match]
         err = q - truth[name]
@@ -335,7 +340,7 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
         sel = [pos[a] for a in angles_k]
         t0 = time.perf_counter()
         res = measure(grains, sparse_geom.select(sel), p3[sel], sigma, container, config.max_iterations,
-                      subrays=config.subrays)
+                      subrays=config.subrays, method=config.method, jacobian=config.jacobian)
         err = res.q[match] - truth["scan3"]
         study[f"projections_{k}"] = {"angles": angles_k, "error": motion_table(err, h),
                                      "seconds": time.perf_counter() - t0, "message": res.message}
@@ -346,7 +351,8 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
         p_ref = noisy.projections(sample, _rng(config, 6))
         p_ref2 = noisy.projections(sample, _rng(config, 7))
         sig = noise_sigma(p_ref, p_ref2, affine=True)
-        res = measure(grains, g4, p[sel4], sig, container, config.max_iterations, subrays=config.subrays)
+        res = measure(grains, g4, p[sel4], sig, container, config.max_iterations, subrays=config.subrays,
+                      method=config.method, jacobian=config.jacobian)
         err = res.q[match] - truth["scan3"]
         study[f"photons_{i0:g}"] = {"snr": snr(p_ref, p_ref2, affine=True), "sigma": sig,
                                    "error": motion_table(err, h), "message": res.message}

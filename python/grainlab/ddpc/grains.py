@@ -227,7 +227,9 @@ class GrainSet:
         """Projection of the grains moved by ``q`` (shape (n, 6) or (n, 3) in 2D; lengths in
         the voxel-size unit, rotations in radians), eqs. (2.10)-(2.14).  ``q=None`` is the
         reference state.  ``subrays`` as in :func:`grainlab.tomo.project` (sum over grains per
-        sub-ray, then mean intensity)."""
+        sub-ray, then mean intensity).  ``method="joseph"`` projects the grains' voxels as an
+        interpolated image (continuous in q) instead of piecewise-constant cells (the thesis's
+        chord model)."""
         method = check_method(method, self.ndim, self.voxel_size)
         subrays = check_subrays(subrays)
         vg, q = self._prepare(geometry, q)
@@ -235,15 +237,19 @@ class GrainSet:
                                            list(self.voxel_size), q, vg, method, subrays)
         return out
 
-    def footprints(self, geometry: Geometry, q=None) -> np.ndarray:
+    def footprints(self, geometry: Geometry, q=None, method: str = "jacobs") -> np.ndarray:
         """Pixels each moved grain can touch: int64 array (n_grains, n_angles, 4) holding the
         rectangle ``[row0, row1) x [col0, col1)`` (rows are 0..1 in 2D).  Every pixel whose ray
         meets the moved bounding box is inside (Fig. 2.8); the solver's Jacobian block of grain
-        i lives there (2.34)."""
+        i lives there (2.34).  With ``method="joseph"`` the box is widened by half a voxel, the
+        reach of the interpolation."""
+        method = check_method(method, self.ndim, self.voxel_size)
         vg, q = self._prepare(geometry, q)
-        return _core.tomo.grain_footprints(self._shapes_xyz, self._first, self.centres, list(self.voxel_size), q, vg)
+        return _core.tomo.grain_footprints(self._shapes_xyz, self._first, self.centres, list(self.voxel_size), q, vg,
+                                           method)
 
-    def block_jacobian(self, geometry: Geometry, q=None, subrays: int = 1, secant_step=None) -> BlockJacobian:
+    def block_jacobian(self, geometry: Geometry, q=None, subrays: int = 1, secant_step=None,
+                       method: str = "jacobs") -> BlockJacobian:
         """Analytic Jacobian dP/dq of :meth:`project` (same ``subrays``), eq. (2.34), as a
         :class:`~grainlab.ddpc.jacobian.BlockJacobian`: grain i's columns stored on its
         footprint rectangles only, with the products J v, J^T r and the Fisher blocks computed
@@ -262,7 +268,13 @@ class GrainSet:
         gives the chord model's derivative smoothed over the step, free of the 1 / d'_c spikes
         of rays nearly parallel to voxel faces (views at 0 and 90 degrees).  A step of 0 gives
         that grain the analytic derivative.
+
+        ``method`` is the projection model differentiated: any chord walk (``"jacobs"``,
+        ``"siddon"``, ``"naive"`` give the same paths; the derivative follows Jacobs' walk) or
+        ``"joseph"``, whose analytic derivative is bounded (sums of the interpolant's gradient
+        along the ray) and needs no secant.
         """
+        method = check_method(method, self.ndim, self.voxel_size)
         subrays = check_subrays(subrays)
         vg, q = self._prepare(geometry, q)
         steps = None
@@ -271,13 +283,15 @@ class GrainSet:
             if not np.all(np.isfinite(steps)) or np.any(steps < 0):
                 raise ValueError("secant_step must be finite and >= 0 (0: analytic for that grain)")
         fp, offsets, values = _core.tomo.grain_jacobian(self._data, self._offsets, self._shapes_xyz, self._first,
-                                                        self.centres, list(self.voxel_size), q, vg, subrays, steps)
+                                                        self.centres, list(self.voxel_size), q, vg, subrays, steps,
+                                                        method)
         return BlockJacobian(fp, offsets, values, vg.projection_shape, self.n_dofs)
 
-    def jacobian(self, geometry: Geometry, q=None, subrays: int = 1, secant_step=None) -> sparse.csc_matrix:
+    def jacobian(self, geometry: Geometry, q=None, subrays: int = 1, secant_step=None,
+                 method: str = "jacobs") -> sparse.csc_matrix:
         """:meth:`block_jacobian` as a ``scipy.sparse`` CSC matrix of shape
         ``(n_pixels, n_grains * n_dofs)``."""
-        return self.block_jacobian(geometry, q, subrays, secant_step).tocsc()
+        return self.block_jacobian(geometry, q, subrays, secant_step, method).tocsc()
 
     def __repr__(self) -> str:
         return f"GrainSet(n_grains={self.n_grains}, ndim={self.ndim}, dtype={self.dtype}, voxel_size={self.voxel_size.tolist()})"

@@ -18,8 +18,11 @@ from .volume import Volume, box_corners
 
 __all__ = ["project", "backproject", "naive_chord", "METHODS", "GeometryWarning"]
 
-#: Radiological-path algorithms (Table 2.1).  ``naive`` is the closed-form chord (2.19), 2D only.
-METHODS = ("jacobs", "siddon", "naive")
+#: Radiological-path algorithms: the chord models of Table 2.1 (``naive`` is the closed-form
+#: chord (2.19), 2D only) and ``joseph``, the interpolating model of Joseph (1982) -- voxel
+#: values interpolated (bi)linearly in the planes of voxel centres across the ray's major axis,
+#: continuous in the ray's position (see ``cpp/include/grainlab/tomo/ray_walk.hpp``).
+METHODS = ("jacobs", "siddon", "naive", "joseph")
 
 
 class GeometryWarning(UserWarning):
@@ -100,7 +103,10 @@ def project(volume: Volume, geometry: Geometry, method: str = "jacobs", subrays:
     ----------
     volume : :class:`Volume` (float32 or float64; the result has the same dtype).
     geometry : any geometry of :mod:`grainlab.tomo.geometry` of the same dimension.
-    method : ``"jacobs"`` (default), ``"siddon"`` or ``"naive"`` (2D only).
+    method : ``"jacobs"`` (default), ``"siddon"`` or ``"naive"`` (2D only): the voxels as
+        piecewise-constant cells, chord lengths times attenuation; ``"joseph"``: the voxel
+        values interpolated along the ray (a model of a smooth object; its projection of a
+        shifted image varies continuously with the shift).
     subrays : n > 1 traces n x n sub-rays per pixel (n in 2D) at the centres of an even split
         of the pixel and returns -log of their mean intensity (integrated beam, (3.27)); n = 1 is
         the lumped beam through the pixel centre.

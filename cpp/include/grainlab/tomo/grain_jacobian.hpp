@@ -47,6 +47,47 @@ struct JacobianPolicy {
   void leave(int c, double t, index_t v) { jump(c, t, static_cast<double>(mu[v]), 0.0); }
 };
 
+// The same two gradients for Joseph's interpolating model (ray_walk.hpp).  There
+//     P = L sum_k f_k(x(t_k)),  t_k = (c_k - o'_m) / d'_m,  L = h_m / |d'_m|,
+// with m the major axis, c_k the centre planes and f_k the in-plane interpolant, so with
+// G = sum_k grad f_k and T = sum_k t_k grad f_k (both without an m component):
+//     dP/do'_c = L G_c,  dP/dd'_c = L T_c  (c minor),
+//     dP/do'_m = -L (d' . G) / d'_m,  dP/dd'_m = -P / d'_m - L (d' . T) / d'_m.
+// The interpolant is continuous, so unlike the chord model's this derivative is bounded: it
+// jumps (by a bounded amount) only where a sample crosses a line of voxel centres.
+template <int D, class T>
+struct JosephJacobianPolicy {
+  static constexpr bool kCrossings = false;
+  static constexpr bool kGradient = true;
+  const T* mu;
+  Vec<D> g_o = Vec<D>::Zero();
+  Vec<D> g_d = Vec<D>::Zero();
+  double sum = 0.0;
+  double values = 0.0;               // sum_k f_k
+  Vec<D> grad = Vec<D>::Zero();      // G
+  Vec<D> t_grad = Vec<D>::Zero();    // T
+
+  void sample(double t, const JosephSample<D>& s) {
+    double v = 0.0;
+    Vec<D> gr = Vec<D>::Zero();
+    for (int n = 0; n < s.count; ++n) {
+      const double mu_n = static_cast<double>(mu[s.voxel[static_cast<std::size_t>(n)]]);
+      v += s.weight[static_cast<std::size_t>(n)] * mu_n;
+      gr += mu_n * s.d_weight[static_cast<std::size_t>(n)];
+    }
+    values += v;
+    grad += gr;
+    t_grad += t * gr;
+  }
+  void finish(int m, double length, const Vec<D>& d) {
+    sum = length * values;
+    g_o = length * grad;
+    g_o(m) = -length * d.dot(grad) / d(m);
+    g_d = length * t_grad;
+    g_d(m) = -sum / d(m) - length * d.dot(t_grad) / d(m);
+  }
+};
+
 // dOmega/dw_i for the rotation vector w (Rodrigues (2.12)); closed form away from 0
 // [Gallego & Yezzi 2015], series near 0 where the closed form cancels.
 inline std::array<Mat<3>, 3> rodrigues_derivatives(const Vec<3>& w) {
@@ -118,11 +159,15 @@ template <int D, class T>
 void secant_pixel(const GrainSetView<D, T>& gs, index_t g, const DetectorRow<D>& row, index_t j, int subrays,
                   int n_sub, const double* ps, const VoxelGrid<D>& grid, const GrainMotion<D>& m0,
                   const std::array<GrainMotion<D>, 2 * kGrainDofs<D>>& moved, const double* h,
-                  Eigen::Matrix<double, kGrainDofs<D>, 1>& dp) {
+                  Method method, Eigen::Matrix<double, kGrainDofs<D>, 1>& dp) {
   constexpr int nd = kGrainDofs<D>;
   auto path = [&](const GrainMotion<D>& m, const Ray<D>& lab) {
     ForwardPolicy<T> policy{gs.voxels(g)};
-    walk_jacobs<D>(m.to_reference(lab), grid, policy);
+    if (method == Method::joseph) {
+      walk_joseph<D>(m.to_reference(lab), grid, policy);
+    } else {
+      walk_jacobs<D>(m.to_reference(lab), grid, policy);
+    }
     return policy.sum;
   };
   if (n_sub == 1) {
@@ -150,10 +195,14 @@ void secant_pixel(const GrainSetView<D, T>& gs, index_t g, const DetectorRow<D>&
 // pass provides them); lumped beam: w = 1.
 // secant_steps: nullptr for the analytic derivative, else one finite-difference step per grain
 // (secant_pixel), 0 meaning the analytic derivative for that grain.
+// method: Method::joseph differentiates Joseph's interpolating model, any other the chord model
+// (all chord walks give the same paths; the derivative is taken along Jacobs' walk).
 template <int D, class T>
 void grain_jacobian(const GrainSetView<D, T>& gs, const double* q, const DetectorGeometry<D>& geo, int subrays,
                     const double* secant_steps, std::vector<Footprint>& fp, std::vector<index_t>& offsets,
-                    std::vector<double>& values) {
+                    std::vector<double>& values, Method method = Method::jacobs) {
+  const bool joseph = method == Method::joseph;
+  if (!joseph) method = Method::jacobs;
   constexpr int nd = kGrainDofs<D>;
   const int n_sub = subrays_per_pixel<D>(subrays);
   std::vector<double> paths;
@@ -161,10 +210,10 @@ void grain_jacobian(const GrainSetView<D, T>& gs, const double* q, const Detecto
     const index_t n_pix = geo.n_angles * geo.rows * geo.cols;
     std::vector<T> scratch(static_cast<std::size_t>(n_pix));
     paths.resize(static_cast<std::size_t>(n_pix * n_sub));
-    project_grains<D, T>(gs, q, geo, Method::jacobs, subrays, scratch.data(), nullptr, paths.data());
+    project_grains<D, T>(gs, q, geo, method, subrays, scratch.data(), nullptr, paths.data());
   }
   const auto motions = grain_motions(gs, q);
-  fp = grain_footprints(gs, motions, geo);
+  fp = grain_footprints(gs, motions, geo, method);
   offsets.assign(static_cast<std::size_t>(gs.n_grains + 1), 0);
   for (index_t g = 0; g < gs.n_grains; ++g) {
     index_t area = 0;
@@ -217,18 +266,28 @@ void grain_jacobian(const GrainSetView<D, T>& gs, const double* q, const Detecto
           }
           Eigen::Matrix<double, nd, 1> dp = Eigen::Matrix<double, nd, 1>::Zero();
           if (secant) {
-            secant_pixel<D, T>(gs, g, row, j, subrays, n_sub, ps, grid, m, moved, h.data(), dp);
+            secant_pixel<D, T>(gs, g, row, j, subrays, n_sub, ps, grid, m, moved, h.data(), method, dp);
             for (int k = 0; k < nd; ++k) out[k] = dp(k);
             continue;
           }
           for (int s = 0; s < n_sub; ++s) {
             const Ray<D> lab = subray<D>(row, j, s, subrays);
             const Ray<D> ref = m.to_reference(lab);
-            JacobianPolicy<D, T> policy{gs.voxels(g), ref.dir.cwiseInverse()};
-            if (!walk_jacobs<D>(ref, grid, policy)) continue;
+            Vec<D> g_o, g_d;
+            if (joseph) {
+              JosephJacobianPolicy<D, T> policy{gs.voxels(g)};
+              if (!walk_joseph<D>(ref, grid, policy)) continue;
+              g_o = policy.g_o;
+              g_d = policy.g_d;
+            } else {
+              JacobianPolicy<D, T> policy{gs.voxels(g), ref.dir.cwiseInverse()};
+              if (!walk_jacobs<D>(ref, grid, policy)) continue;
+              g_o = policy.g_o;
+              g_d = policy.g_d;
+            }
             const RayJacobian<D> rj = ray_jacobian<D>(m, w, lab);
             const double weight = ps ? std::exp(-(ps[s] - p_min)) / norm : 1.0;
-            dp += weight * (rj.do_dq * policy.g_o + rj.dd_dq * policy.g_d);
+            dp += weight * (rj.do_dq * g_o + rj.dd_dq * g_d);
           }
           for (int k = 0; k < nd; ++k) out[k] = dp(k);
         }

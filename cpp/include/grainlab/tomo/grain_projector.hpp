@@ -83,10 +83,17 @@ struct Footprint {
   bool contains(index_t i, index_t j) const { return i >= row0 && i < row1 && j >= col0 && j < col1; }
 };
 
+// The box the grain's model is supported on: its voxels for the chord walks, widened by half a
+// voxel for Joseph's interpolation (see ray_walk.hpp).
+template <int D>
+inline Vec<D> support_margin(const VoxelGrid<D>& grid, Method method) {
+  return method == Method::joseph ? Vec<D>(0.5 * grid.h) : Vec<D>(Vec<D>::Zero());
+}
+
 template <int D>
 Footprint grain_footprint(const DetectorGeometry<D>& geo, index_t a, const VoxelGrid<D>& grid,
-                          const GrainMotion<D>& motion) {
-  const Vec<D> lo = grid.lower, hi = grid.upper();
+                          const GrainMotion<D>& motion, const Vec<D>& margin) {
+  const Vec<D> lo = grid.lower - margin, hi = grid.upper() + margin;
   const Vec<D> nrm = geo.normal(a);
   const Vec<D> dc = geo.vec(geo.det_center, a);
   const Footprint full{0, geo.rows, 0, geo.cols};
@@ -146,13 +153,14 @@ std::vector<GrainMotion<D>> grain_motions(const GrainSetView<D, T>& gs, const do
 // footprints: n_grains x n_angles.  Throws if a cone-beam source lies inside a moved grain box.
 template <int D, class T>
 std::vector<Footprint> grain_footprints(const GrainSetView<D, T>& gs, const std::vector<GrainMotion<D>>& motions,
-                                        const DetectorGeometry<D>& geo) {
+                                        const DetectorGeometry<D>& geo, Method method = Method::jacobs) {
   if (geo.cone) {
     for (index_t g = 0; g < gs.n_grains; ++g) {
       const VoxelGrid<D> grid = gs.grid(g);
+      const Vec<D> margin = support_margin(grid, method);
       for (index_t a = 0; a < geo.n_angles; ++a) {
         const Vec<D> s = motions[g].to_reference(Vec<D>(geo.vec(geo.source_or_direction, a)));
-        if (point_in_box<D>(s, grid.lower, grid.upper()))
+        if (point_in_box<D>(s, grid.lower - margin, grid.upper() + margin))
           throw std::invalid_argument("the X-ray source lies inside the bounding box of grain " + std::to_string(g) +
                                       " at angle index " + std::to_string(a));
       }
@@ -164,8 +172,9 @@ std::vector<Footprint> grain_footprints(const GrainSetView<D, T>& gs, const std:
 #endif
   for (index_t g = 0; g < gs.n_grains; ++g) {
     const VoxelGrid<D> grid = gs.grid(g);
+    const Vec<D> margin = support_margin(grid, method);
     for (index_t a = 0; a < geo.n_angles; ++a)
-      fp[static_cast<std::size_t>(g * geo.n_angles + a)] = grain_footprint<D>(geo, a, grid, motions[g]);
+      fp[static_cast<std::size_t>(g * geo.n_angles + a)] = grain_footprint<D>(geo, a, grid, motions[g], margin);
   }
   return fp;
 }
@@ -212,7 +221,7 @@ void project_grains(const GrainSetView<D, T>& gs, const double* q, const Detecto
                     Method method, int subrays, T* out, std::vector<Footprint>* footprints_out = nullptr,
                     double* subray_paths = nullptr) {
   const auto motions = grain_motions(gs, q);
-  const auto fp = grain_footprints(gs, motions, geo);
+  const auto fp = grain_footprints(gs, motions, geo, method);
   const RowBuckets buckets = bucket_rows(fp, gs.n_grains, geo.n_angles, geo.rows);
   std::vector<VoxelGrid<D>> grids;
   grids.reserve(static_cast<std::size_t>(gs.n_grains));

@@ -17,6 +17,16 @@
 //   * Naive (2D, (2.19)-(2.24)): the closed-form chord C(r, alpha) of a square voxel, summed
 //     over the voxels of each grid column (or row) that the line can touch.  Its analytic
 //     gradient is what the thesis uses to study singularities of the projection model.
+//   * Joseph [Joseph 1982]: not a chord model but an interpolating one.  The ray is sampled
+//     where it crosses the planes of voxel centres normal to its major axis; in each plane the
+//     voxel values are interpolated (bilinear in 3D, linear in 2D, zero beyond the grid) and
+//     the sample stands for the ray's length between two planes.  The three chord walks see a
+//     voxel image as piecewise constant, so their projection of a moving grain is a staircase
+//     in any position the rays barely cross faces of (the rotation axis of a near-parallel
+//     beam, sec. 3.3); Joseph's is continuous in the ray's position and direction, with a
+//     bounded, piecewise-constant gradient.  Its policies get one call per interpolation
+//     corner, `policy(linear_voxel_index, length * weight)`, so forward and adjoint are again
+//     one traversal.
 #pragma once
 
 #include <algorithm>
@@ -315,6 +325,108 @@ inline bool walk_naive(const Ray<2>& ray, const VoxelGrid<2>& g, Policy& policy)
   return true;
 }
 
+// ---- Joseph ------------------------------------------------------------------------------
+// One sample of the Joseph walk, for policies that need the interpolant's gradient
+// (kGradient): its corners' linear indices and weights, and the derivative of each weight with
+// respect to the sample point (zero along the major axis, in which the sample plane is fixed).
+template <int D>
+struct JosephSample {
+  static constexpr int kCorners = 1 << (D - 1);
+  int count = 0;  // corners inside the grid
+  std::array<index_t, kCorners> voxel;
+  std::array<double, kCorners> weight;
+  std::array<Vec<D>, kCorners> d_weight;
+};
+
+// Returns whether the ray met the interpolant's support (the grid box widened by half a voxel,
+// where the interpolated value of the outer voxels falls to zero).
+// Gradient policies (kGradient = true) receive sample(t, JosephSample) per plane and then
+// finish(major_axis, plane_length, dir); the others policy(voxel, length) per corner.
+template <int D, class Policy>
+inline bool walk_joseph(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy) {
+  int m = 0;
+  for (int c = 1; c < D; ++c)
+    if (std::abs(ray.dir(c)) > std::abs(ray.dir(m))) m = c;
+  const double dm = ray.dir(m);
+  if (dm == 0.0) return false;
+  double t0 = ray.t_lo, t1 = ray.t_hi;
+  if (!clip_to_box<D>(ray.origin, ray.dir, g.lower - 0.5 * g.h, g.upper() + 0.5 * g.h, t0, t1)) return false;
+  std::array<int, D - 1> minor;
+  for (int c = 0, k = 0; c < D; ++c)
+    if (c != m) minor[static_cast<std::size_t>(k++)] = c;
+  // planes x_m = centre_m(0) + k h_m inside [t0, t1]
+  const Vec<D> centre0 = g.lower + 0.5 * g.h;
+  double ka = (ray.origin(m) + t0 * dm - centre0(m)) * g.inv_h(m);
+  double kb = (ray.origin(m) + t1 * dm - centre0(m)) * g.inv_h(m);
+  if (ka > kb) std::swap(ka, kb);
+  const index_t k_lo = std::max<index_t>(0, static_cast<index_t>(std::ceil(ka)));
+  const index_t k_hi = std::min<index_t>(g.n[m] - 1, static_cast<index_t>(std::floor(kb)));
+  const double length = g.h(m) / std::abs(dm);
+  const double inv_dm = 1.0 / dm;
+  JosephSample<D> sample;
+  for (index_t k = k_lo; k <= k_hi; ++k) {
+    const double t = (centre0(m) + static_cast<double>(k) * g.h(m) - ray.origin(m)) * inv_dm;
+    // per minor axis: lower interpolation index and fraction; skip planes where the ray is
+    // outside the support (clipping leaves such planes only at round-off distance)
+    std::array<index_t, D - 1> i0;
+    std::array<double, D - 1> f;
+    bool inside = true;
+    for (int e = 0; e < D - 1; ++e) {
+      const int c = minor[static_cast<std::size_t>(e)];
+      const double u = (ray.origin(c) + t * ray.dir(c) - centre0(c)) * g.inv_h(c);
+      if (!(u >= -1.0) || !(u < static_cast<double>(g.n[c]))) {
+        inside = false;
+        break;
+      }
+      // truncation is floor for u + 1 >= 0, without a libm call on baseline x86-64
+      const index_t i = static_cast<index_t>(u + 1.0) - 1;
+      i0[static_cast<std::size_t>(e)] = i;
+      f[static_cast<std::size_t>(e)] = u - static_cast<double>(i);
+    }
+    if (!inside) continue;
+    sample.count = 0;
+    for (int corner = 0; corner < JosephSample<D>::kCorners; ++corner) {
+      index_t lin = k * g.stride[m];
+      double w = 1.0;
+      bool valid = true;
+      for (int e = 0; e < D - 1; ++e) {
+        const int c = minor[static_cast<std::size_t>(e)];
+        const int bit = (corner >> e) & 1;
+        const index_t i = i0[static_cast<std::size_t>(e)] + bit;
+        if (i < 0 || i >= g.n[c]) {
+          valid = false;
+          break;
+        }
+        lin += i * g.stride[c];
+        w *= bit ? f[static_cast<std::size_t>(e)] : 1.0 - f[static_cast<std::size_t>(e)];
+      }
+      if (!valid) continue;
+      if constexpr (Policy::kGradient) {
+        Vec<D> dw = Vec<D>::Zero();
+        for (int e = 0; e < D - 1; ++e) {
+          const int c = minor[static_cast<std::size_t>(e)];
+          double other = 1.0;  // product of the other axes' weights
+          for (int e2 = 0; e2 < D - 1; ++e2) {
+            if (e2 == e) continue;
+            const int bit2 = (corner >> e2) & 1;
+            other *= bit2 ? f[static_cast<std::size_t>(e2)] : 1.0 - f[static_cast<std::size_t>(e2)];
+          }
+          dw(c) = (((corner >> e) & 1) ? 1.0 : -1.0) * g.inv_h(c) * other;
+        }
+        const std::size_t n = static_cast<std::size_t>(sample.count++);
+        sample.voxel[n] = lin;
+        sample.weight[n] = w;
+        sample.d_weight[n] = dw;
+      } else {
+        policy(lin, length * w);
+      }
+    }
+    if constexpr (Policy::kGradient) policy.sample(t, sample);
+  }
+  if constexpr (Policy::kGradient) policy.finish(m, length, ray.dir);
+  return true;
+}
+
 // ---- Method selection --------------------------------------------------------------------
 // Small function objects so projector loops are templated on the traversal; each thread owns
 // one (Siddon keeps its crossing buffer there).
@@ -341,7 +453,12 @@ struct NaiveWalk {
   }
 };
 
-enum class Method { jacobs, siddon, naive };
+struct JosephWalk {
+  template <int D, class Policy>
+  bool operator()(const Ray<D>& r, const VoxelGrid<D>& g, Policy& p) { return walk_joseph<D>(r, g, p); }
+};
+
+enum class Method { jacobs, siddon, naive, joseph };
 
 // Calls f(walk) with the traversal object for `method`, so callers write their loop once.
 template <class F>
@@ -350,6 +467,7 @@ inline void with_walk(Method method, F&& f) {
     case Method::jacobs: f(JacobsWalk{}); break;
     case Method::siddon: f(SiddonWalk{}); break;
     case Method::naive: f(NaiveWalk{}); break;
+    case Method::joseph: f(JosephWalk{}); break;
   }
 }
 
@@ -357,6 +475,7 @@ inline void with_walk(Method method, F&& f) {
 template <class T>
 struct ForwardPolicy {
   static constexpr bool kCrossings = false;
+  static constexpr bool kGradient = false;
   const T* mu;
   double sum = 0.0;
   void operator()(index_t voxel, double length) { sum += static_cast<double>(mu[voxel]) * length; }
@@ -364,6 +483,7 @@ struct ForwardPolicy {
 
 struct AdjointPolicy {
   static constexpr bool kCrossings = false;
+  static constexpr bool kGradient = false;
   double* out;
   double value = 0.0;
   void operator()(index_t voxel, double length) { out[voxel] += value * length; }
