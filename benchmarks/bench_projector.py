@@ -14,7 +14,8 @@ Sections (``--only``):
   count and the parallel speed-up (Jacobs at every size, Siddon at the smallest).
 * ``rtk`` -- the same cone-beam projections side by side with RTK's CPU Joseph forward
   projector (``benchmarks/peers.py``) at each thread count: times, throughput ratio and the
-  agreement of the projections (and of each with the exact projection of the phantom).
+  agreement of the projections (and of each with the exact projection of the phantom), for our
+  chord model (``jacobs``) and our Joseph model -- the same model as RTK's (``--rtk-methods``).
 * ``skimage`` -- 2D parallel beam side by side with ``skimage.transform.radon`` on geometries it
   supports (peers.py restrictions): time ratio and agreement (and errors against the exact
   projection of the ellipse).
@@ -274,38 +275,42 @@ def bench_rtk(args, thread_list, cases, summary):
     out = {}
     for n in args.sizes:
         case = cases[n]
-        grainlab.set_num_threads(1)
-        ours = project(case.volume, case.geometry, "jacobs")
-        params = {**case.params(), "grainlab_method": "jacobs",
-                  "rtk": "rtk.JosephForwardProjectionImageFilter (CPU), peers.RTKConeProjector"}
         rtk_result = None
-        per_t = {}
-        for t in thread_list:
-            pr = peers.RTKConeProjector(case.data, 1.0, None, case.geometry, threads=t)
-            fns = {"grainlab": (threads_setter(t), lambda case=case: project(case.volume, case.geometry, "jacobs")),
-                   "rtk": pr.run}
-            res = interleaved_times(fns, args.repeat, args.warmup)
-            if rtk_result is None:
-                rtk_result = pr.result()
-            agreement = {"rel_l2_grainlab_vs_rtk": rel_l2(ours, rtk_result)}
-            if not args.no_exact:
-                agreement["rel_l2_grainlab_vs_exact"] = rel_l2(ours, case.exact)
-                agreement["rel_l2_rtk_vs_exact"] = rel_l2(rtk_result, case.exact)
-            g, r = res["grainlab"], res["rtk"]
-            emit({"name": "rtk.grainlab", "params": params, **_timing_fields(g, t),
-                  "segments_per_s_per_core": case.segments / (g["seconds"] * t),
-                  "rays_per_s": case.rays / g["seconds"]})
-            emit({"name": "rtk.rtk_joseph", "params": {**params, "rtk_setup_seconds": pr.setup_seconds},
-                  **_timing_fields(r, t), "rays_per_s": case.rays / r["seconds"]})
-            ratio = r["seconds"] / g["seconds"]
-            emit({"name": "rtk.compare", "params": params, "threads": t,
-                  "seconds": {"grainlab": g["seconds"], "rtk": r["seconds"]},
-                  "times": {"grainlab": g["times"], "rtk": r["times"]},
-                  "throughput_ratio_grainlab_over_rtk": ratio, **agreement})
-            per_t[str(t)] = {"grainlab_s": g["seconds"], "rtk_s": r["seconds"],
-                             "throughput_ratio_grainlab_over_rtk": ratio}
-            del pr
-        out[f"{n}^3"] = {"threads": per_t, **agreement}
+        for method in args.rtk_methods:
+            grainlab.set_num_threads(1)
+            ours = project(case.volume, case.geometry, method)
+            # RTK's projector is Joseph's too: with method "joseph" both compute the same model
+            params = {**case.params(), "grainlab_method": method,
+                      "rtk": "rtk.JosephForwardProjectionImageFilter (CPU), peers.RTKConeProjector"}
+            per_t = {}
+            for t in thread_list:
+                pr = peers.RTKConeProjector(case.data, 1.0, None, case.geometry, threads=t)
+                fns = {"grainlab": (threads_setter(t), lambda case=case, method=method: project(case.volume,
+                                                                                                case.geometry, method)),
+                       "rtk": pr.run}
+                res = interleaved_times(fns, args.repeat, args.warmup)
+                if rtk_result is None:
+                    rtk_result = pr.result()
+                agreement = {"rel_l2_grainlab_vs_rtk": rel_l2(ours, rtk_result)}
+                if not args.no_exact:
+                    agreement["rel_l2_grainlab_vs_exact"] = rel_l2(ours, case.exact)
+                    agreement["rel_l2_rtk_vs_exact"] = rel_l2(rtk_result, case.exact)
+                g, r = res["grainlab"], res["rtk"]
+                emit({"name": "rtk.grainlab", "params": params, **_timing_fields(g, t),
+                      "segments_per_s_per_core": case.segments / (g["seconds"] * t),
+                      "rays_per_s": case.rays / g["seconds"]})
+                emit({"name": "rtk.rtk_joseph", "params": {**params, "rtk_setup_seconds": pr.setup_seconds},
+                      **_timing_fields(r, t), "rays_per_s": case.rays / r["seconds"]})
+                ratio = r["seconds"] / g["seconds"]
+                emit({"name": "rtk.compare", "params": params, "threads": t,
+                      "seconds": {"grainlab": g["seconds"], "rtk": r["seconds"]},
+                      "times": {"grainlab": g["times"], "rtk": r["times"]},
+                      "throughput_ratio_grainlab_over_rtk": ratio, **agreement})
+                per_t[str(t)] = {"grainlab_s": g["seconds"], "rtk_s": r["seconds"],
+                                 "throughput_ratio_grainlab_over_rtk": ratio}
+                del pr
+            key = f"{n}^3" if method == "jacobs" else f"{n}^3 {method}"
+            out[key] = {"threads": per_t, **agreement}
     summary["rtk"] = out
 
 
@@ -398,6 +403,8 @@ def parse_args(argv=None):
     ap.add_argument("--threads", default=None,
                     help="comma-separated thread counts (default: 1 and all, i.e. grainlab.get_num_threads())")
     ap.add_argument("--no-exact", action="store_true", help="skip the exact projections of the 3D phantom")
+    ap.add_argument("--rtk-methods", default="jacobs,joseph",
+                    help="grainlab methods compared with RTK's Joseph projector (default jacobs,joseph)")
     args = ap.parse_args(argv)
     only = [s.strip() for s in args.only.split(",") if s.strip()]
     bad = [s for s in only if s not in SECTIONS]
@@ -410,6 +417,7 @@ def parse_args(argv=None):
         ap.error("need --repeat >= 1 and --warmup >= 0")
     args.sizes = [int(s) for s in (args.sizes or ("64" if args.quick else "128,256")).split(",")]
     args.angles = args.angles or (12 if args.quick else 60)
+    args.rtk_methods = [m.strip() for m in args.rtk_methods.split(",") if m.strip()]
     return args
 
 

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -89,6 +90,10 @@ def _ddpc_experiment(args) -> int:
     else:
         config = ExperimentConfig(seed=args.seed, n_grains=args.grains, binning=args.binning, n_angles=args.angles,
                                   baselines=not args.no_baselines)
+    if args.method is not None:
+        # the chord model's derivative needs the adaptive secant; Joseph's analytic one is bounded
+        config = dataclasses.replace(config, method=args.method,
+                                     jacobian="analytic" if args.method == "joseph" else "secant")
     results = run_experiment(config, workdir=out, progress=not args.quiet, log=None if args.quiet else print)
     text = tables_markdown(results)
     with open(md_path, "w") as f:
@@ -200,6 +205,9 @@ def main(argv=None) -> int:
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--no-baselines", action="store_true", help="skip the scan-3 reconstruction and the baselines")
     e.add_argument("--quick", action="store_true", help="a small version (5 grains, binning 4, 96 angles) for a smoke run")
+    e.add_argument("--method", choices=("jacobs", "joseph"), default=None,
+                   help="D-DPC projection model: 'joseph' (interpolated voxels, the default) or 'jacobs' "
+                        "(the thesis's chord model)")
     e.add_argument("--quiet", action="store_true")
     e.add_argument("--overwrite", action="store_true", help="replace tables.md / results.json")
     e.set_defaults(func=_ddpc_experiment)

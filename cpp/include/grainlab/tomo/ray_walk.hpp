@@ -344,6 +344,8 @@ struct JosephSample {
 // finish(major_axis, plane_length, dir); the others policy(voxel, length) per corner.
 template <int D, class Policy>
 inline bool walk_joseph(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy) {
+  constexpr int kMinor = D - 1;
+  constexpr int kCorners = JosephSample<D>::kCorners;
   int m = 0;
   for (int c = 1; c < D; ++c)
     if (std::abs(ray.dir(c)) > std::abs(ray.dir(m))) m = c;
@@ -351,9 +353,6 @@ inline bool walk_joseph(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy
   if (dm == 0.0) return false;
   double t0 = ray.t_lo, t1 = ray.t_hi;
   if (!clip_to_box<D>(ray.origin, ray.dir, g.lower - 0.5 * g.h, g.upper() + 0.5 * g.h, t0, t1)) return false;
-  std::array<int, D - 1> minor;
-  for (int c = 0, k = 0; c < D; ++c)
-    if (c != m) minor[static_cast<std::size_t>(k++)] = c;
   // planes x_m = centre_m(0) + k h_m inside [t0, t1]
   const Vec<D> centre0 = g.lower + 0.5 * g.h;
   double ka = (ray.origin(m) + t0 * dm - centre0(m)) * g.inv_h(m);
@@ -362,56 +361,72 @@ inline bool walk_joseph(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy
   const index_t k_lo = std::max<index_t>(0, static_cast<index_t>(std::ceil(ka)));
   const index_t k_hi = std::min<index_t>(g.n[m] - 1, static_cast<index_t>(std::floor(kb)));
   const double length = g.h(m) / std::abs(dm);
-  const double inv_dm = 1.0 / dm;
-  JosephSample<D> sample;
-  for (index_t k = k_lo; k <= k_hi; ++k) {
-    const double t = (centre0(m) + static_cast<double>(k) * g.h(m) - ray.origin(m)) * inv_dm;
-    // per minor axis: lower interpolation index and fraction; skip planes where the ray is
-    // outside the support (clipping leaves such planes only at round-off distance)
-    std::array<index_t, D - 1> i0;
-    std::array<double, D - 1> f;
-    bool inside = true;
-    for (int e = 0; e < D - 1; ++e) {
-      const int c = minor[static_cast<std::size_t>(e)];
-      const double u = (ray.origin(c) + t * ray.dir(c) - centre0(c)) * g.inv_h(c);
-      if (!(u >= -1.0) || !(u < static_cast<double>(g.n[c]))) {
-        inside = false;
-        break;
-      }
-      // truncation is floor for u + 1 >= 0, without a libm call on baseline x86-64
-      const index_t i = static_cast<index_t>(u + 1.0) - 1;
-      i0[static_cast<std::size_t>(e)] = i;
-      f[static_cast<std::size_t>(e)] = u - static_cast<double>(i);
+  // plane k: t_k = t_first + k dt, and minor coordinate e in voxel units u_e(k) = a_e + b_e k
+  const double dt = g.h(m) / dm;
+  const double t_first = (centre0(m) - ray.origin(m)) / dm;
+  std::array<int, kMinor> minor;
+  std::array<double, kMinor> ua, ub;
+  std::array<index_t, kMinor> stride, n_minor;
+  for (int c = 0, e = 0; c < D; ++c) {
+    if (c == m) continue;
+    minor[e] = c;
+    ua[e] = (ray.origin(c) + t_first * ray.dir(c) - centre0(c)) * g.inv_h(c);
+    ub[e] = dt * ray.dir(c) * g.inv_h(c);
+    stride[e] = g.stride[c];
+    n_minor[e] = g.n[c];
+    ++e;
+  }
+  // Interior planes -- every corner inside the grid (0 <= u_e <= n_e - 1) -- take the fast path
+  // without per-corner tests.  The range is found in floating point, so a plane at its ends may
+  // sit a round-off outside; clamping the lower index keeps it in the grid, and the weights
+  // then differ from the exact ones by round-off only.
+  index_t in_lo = k_lo, in_hi = k_hi;
+  for (int e = 0; e < kMinor; ++e) {
+    if (n_minor[e] < 2) {
+      in_lo = k_hi + 1;
+      break;
     }
-    if (!inside) continue;
+    const double hi = static_cast<double>(n_minor[e] - 1);
+    if (ub[e] == 0.0) {
+      if (!(ua[e] >= 0.0 && ua[e] <= hi)) in_lo = k_hi + 1;
+      continue;
+    }
+    double ka_e = (0.0 - ua[e]) / ub[e], kb_e = (hi - ua[e]) / ub[e];
+    if (ka_e > kb_e) std::swap(ka_e, kb_e);
+    // clamped to the plane range first: the bounds of a ray almost parallel to the planes of
+    // this axis can be huge
+    const double k_max = static_cast<double>(g.n[m]);
+    in_lo = std::max<index_t>(in_lo, static_cast<index_t>(std::ceil(std::clamp(ka_e, -1.0, k_max))));
+    in_hi = std::min<index_t>(in_hi, static_cast<index_t>(std::floor(std::clamp(kb_e, -1.0, k_max))));
+  }
+  if (in_lo > in_hi) {
+    in_lo = k_hi + 1;
+    in_hi = k_hi;
+  }
+
+  JosephSample<D> sample;
+  // Corner weights and (gradient policies) their derivatives from the per-axis fractions.
+  auto emit = [&](double t, index_t base, const std::array<double, kMinor>& f,
+                  const std::array<bool, 2 * kMinor>& valid) {
     sample.count = 0;
-    for (int corner = 0; corner < JosephSample<D>::kCorners; ++corner) {
-      index_t lin = k * g.stride[m];
+    for (int corner = 0; corner < kCorners; ++corner) {
+      index_t lin = base;
       double w = 1.0;
-      bool valid = true;
-      for (int e = 0; e < D - 1; ++e) {
-        const int c = minor[static_cast<std::size_t>(e)];
+      bool ok = true;
+      for (int e = 0; e < kMinor; ++e) {
         const int bit = (corner >> e) & 1;
-        const index_t i = i0[static_cast<std::size_t>(e)] + bit;
-        if (i < 0 || i >= g.n[c]) {
-          valid = false;
-          break;
-        }
-        lin += i * g.stride[c];
-        w *= bit ? f[static_cast<std::size_t>(e)] : 1.0 - f[static_cast<std::size_t>(e)];
+        ok = ok && valid[static_cast<std::size_t>(2 * e + bit)];
+        lin += bit * stride[e];
+        w *= bit ? f[e] : 1.0 - f[e];
       }
-      if (!valid) continue;
+      if (!ok) continue;
       if constexpr (Policy::kGradient) {
         Vec<D> dw = Vec<D>::Zero();
-        for (int e = 0; e < D - 1; ++e) {
-          const int c = minor[static_cast<std::size_t>(e)];
+        for (int e = 0; e < kMinor; ++e) {
           double other = 1.0;  // product of the other axes' weights
-          for (int e2 = 0; e2 < D - 1; ++e2) {
-            if (e2 == e) continue;
-            const int bit2 = (corner >> e2) & 1;
-            other *= bit2 ? f[static_cast<std::size_t>(e2)] : 1.0 - f[static_cast<std::size_t>(e2)];
-          }
-          dw(c) = (((corner >> e) & 1) ? 1.0 : -1.0) * g.inv_h(c) * other;
+          for (int e2 = 0; e2 < kMinor; ++e2)
+            if (e2 != e) other *= ((corner >> e2) & 1) ? f[e2] : 1.0 - f[e2];
+          dw(minor[e]) = (((corner >> e) & 1) ? 1.0 : -1.0) * g.inv_h(minor[e]) * other;
         }
         const std::size_t n = static_cast<std::size_t>(sample.count++);
         sample.voxel[n] = lin;
@@ -422,7 +437,58 @@ inline bool walk_joseph(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy
       }
     }
     if constexpr (Policy::kGradient) policy.sample(t, sample);
+  };
+  // Planes near the grid's sides: corners outside the grid are skipped (zero beyond the grid).
+  auto checked = [&](index_t k) {
+    std::array<double, kMinor> f;
+    std::array<bool, 2 * kMinor> valid;
+    index_t base = k * g.stride[m];
+    for (int e = 0; e < kMinor; ++e) {
+      const double u = ua[e] + ub[e] * static_cast<double>(k);
+      if (!(u >= -1.0) || !(u < static_cast<double>(n_minor[e]))) return;  // outside the support
+      // truncation is floor for u + 1 >= 0, without a libm call on baseline x86-64
+      const index_t i = static_cast<index_t>(u + 1.0) - 1;
+      f[e] = u - static_cast<double>(i);
+      valid[static_cast<std::size_t>(2 * e)] = i >= 0;
+      valid[static_cast<std::size_t>(2 * e + 1)] = i + 1 < n_minor[e];
+      base += i * stride[e];
+    }
+    emit(t_first + dt * static_cast<double>(k), base, f, valid);
+  };
+  for (index_t k = k_lo; k < in_lo && k <= k_hi; ++k) checked(k);
+  std::array<bool, 2 * kMinor> all_valid;
+  all_valid.fill(true);
+  if constexpr (D == 3 && !Policy::kGradient) {
+    // the bulk of a volume projection: bilinear samples, written out
+    const index_t s0 = stride[0], s1 = stride[1], sm = g.stride[m];
+    const index_t n0 = n_minor[0] - 2, n1 = n_minor[1] - 2;
+    for (index_t k = in_lo; k <= in_hi; ++k) {
+      const double kd = static_cast<double>(k);
+      const double u0 = ua[0] + ub[0] * kd, u1 = ua[1] + ub[1] * kd;
+      const index_t i0 = std::min(std::max(static_cast<index_t>(u0), index_t{0}), n0);
+      const index_t i1 = std::min(std::max(static_cast<index_t>(u1), index_t{0}), n1);
+      const double f0 = u0 - static_cast<double>(i0), f1 = u1 - static_cast<double>(i1);
+      const index_t base = k * sm + i0 * s0 + i1 * s1;
+      const double l0 = length * (1.0 - f0), l1 = length * f0;
+      policy(base, l0 * (1.0 - f1));
+      policy(base + s0, l1 * (1.0 - f1));
+      policy(base + s1, l0 * f1);
+      policy(base + s0 + s1, l1 * f1);
+    }
+    in_lo = in_hi + 1;  // done
   }
+  for (index_t k = in_lo; k <= in_hi; ++k) {
+    std::array<double, kMinor> f;
+    index_t base = k * g.stride[m];
+    for (int e = 0; e < kMinor; ++e) {
+      const double u = ua[e] + ub[e] * static_cast<double>(k);
+      const index_t i = std::clamp<index_t>(static_cast<index_t>(u), 0, n_minor[e] - 2);
+      f[e] = u - static_cast<double>(i);
+      base += i * stride[e];
+    }
+    emit(t_first + dt * static_cast<double>(k), base, f, all_valid);
+  }
+  for (index_t k = std::max(in_hi + 1, in_lo); k <= k_hi; ++k) checked(k);
   if constexpr (Policy::kGradient) policy.finish(m, length, ray.dir);
   return true;
 }
