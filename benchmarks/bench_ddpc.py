@@ -97,6 +97,8 @@ def main() -> None:
     ap.add_argument("--scipy-budget", type=float, default=1800.0, help="wall-clock seconds per SciPy run")
     ap.add_argument("--max-iterations", type=int, default=100)
     ap.add_argument("--jacobian", default="secant", help="correlate's jacobian option")
+    ap.add_argument("--method", default="jacobs", choices=("jacobs", "joseph"),
+                    help="projection model of data and solver (default jacobs, the chord model)")
     ap.add_argument("--subrays", type=int, default=2,
                     help="beam model of data and solver: 1 lumped, n = n x n integrated sub-rays (default 2)")
     args = ap.parse_args()
@@ -109,18 +111,18 @@ def main() -> None:
     geo = bench_geometry(size)
     q_true = np.c_[rng.uniform(-1, 1, (gs.n_grains, 3)), np.deg2rad(rng.uniform(-6, 6, (gs.n_grains, 3)))]
     sub = args.subrays
-    p = gs.project(geo, q_true, subrays=sub)
+    p = gs.project(geo, q_true, subrays=sub, method=args.method)
     q0 = np.zeros_like(q_true)
     params = {"grains": gs.n_grains, "sample_box": size, "grain_size_vox": [float(gs.size.min()), float(gs.size.max())],
               "grain_voxels_MiB": gs._data.nbytes / 2**20, "detector": list(geo.detector_shape), "angles": 4,
-              "pixels": int(p.size), "subrays": sub, "build_seconds": t_build}
+              "pixels": int(p.size), "subrays": sub, "method": args.method, "build_seconds": t_build}
 
     for nt in ([] if args.no_kernels else threads):   # kernel timings at every thread count
         grainlab.set_num_threads(nt)
-        jac = gs.block_jacobian(geo, q0, subrays=sub)
-        t_proj, _ = median_time(lambda: gs.project(geo, q0, subrays=sub), args.repeat)
-        t_jac, _ = median_time(lambda: gs.block_jacobian(geo, q0, subrays=sub), args.repeat)
-        t_sec, _ = median_time(lambda: gs.block_jacobian(geo, q0, subrays=sub, secant_step=1.0), args.repeat)
+        jac = gs.block_jacobian(geo, q0, subrays=sub, method=args.method)
+        t_proj, _ = median_time(lambda: gs.project(geo, q0, subrays=sub, method=args.method), args.repeat)
+        t_jac, _ = median_time(lambda: gs.block_jacobian(geo, q0, subrays=sub, method=args.method), args.repeat)
+        t_sec, _ = median_time(lambda: gs.block_jacobian(geo, q0, subrays=sub, method=args.method, secant_step=1.0), args.repeat)
         v = rng.normal(size=jac.shape[1])
         t_jv, _ = median_time(lambda: jac.matvec(v), args.repeat)
         t_jtr, _ = median_time(lambda: jac.rmatvec(p), args.repeat)
@@ -135,7 +137,7 @@ def main() -> None:
         for nt in solve_threads:
             grainlab.set_num_threads(nt)
             t = time.perf_counter()
-            res, extra = peak_rss_during(lambda: correlate(gs, geo, p, q0=q0, gray_affine=False, linear_solver=solver, subrays=sub,
+            res, extra = peak_rss_during(lambda: correlate(gs, geo, p, q0=q0, gray_affine=False, linear_solver=solver, subrays=sub, method=args.method,
                                                            jacobian=args.jacobian, max_iterations=args.max_iterations))
             wall = time.perf_counter() - t
             if t_ours is None or (solver == "cg" and nt == all_threads):
@@ -171,7 +173,7 @@ def main() -> None:
         def __call__(self, x):
             if time.perf_counter() - self.t0 > self.budget:
                 raise TimeoutError
-            rr = gs.project(geo, x.reshape(q0.shape), subrays=sub).ravel() - y
+            rr = gs.project(geo, x.reshape(q0.shape), subrays=sub, method=args.method).ravel() - y
             f = float(rr @ rr)
             if f < self.best[0]:
                 self.best = (f, x.copy())
@@ -198,7 +200,7 @@ def main() -> None:
 
     run_scipy("ddpc.scipy_trf_fd_sparsity", jac_sparsity=gs.jacobian(geo, q0) != 0, max_nfev=2000)
     run_scipy("ddpc.scipy_trf_secant_jac", max_nfev=500,
-              jac=lambda x: gs.jacobian(geo, x.reshape(q0.shape), subrays=sub, secant_step=1.0))
+              jac=lambda x: gs.jacobian(geo, x.reshape(q0.shape), subrays=sub, method=args.method, secant_step=1.0))
 
 
 if __name__ == "__main__":

@@ -34,7 +34,9 @@ Here the scanner is `grainlab.tomo.scanner`: the sample is analytic (ellipsoids 
 moved exactly, and its radiographs are exact line integrals with Poisson noise and a source
 drift. They are made **not** by the voxel model that D-DPC uses. The pipeline
 (`grainlab.ddpc.experiment.run_experiment`, CLI `grainlab ddpc experiment`) is:
-1. SART of the full scan 1 (352 angles), stopped by the discrepancy principle on the noise of scans 1–2;
+1. SART of the full scan 1 (352 angles), stopped by the discrepancy principle on the noise of scans 1–2,
+   with the projection model D-DPC uses (Joseph's interpolated voxels by default; the system
+   matrix of SART is the D-DPC model at $q = 0$, (2.38));
 2. segmentation (Perona–Malik, Otsu without the container, distance map, h-maxima seeds, watershed);
 3. D-DPC from $q_0 = 0$ with 4 projections (0°, 45°, 90°, 135°) of scans 2, 3 and 4
    (scan 4 adds random per-grain rotations ≤ 3°, which the thesis did not test);
@@ -89,11 +91,15 @@ display(Markdown(tables_markdown(results)))
     md(r"""
 ## Accuracy against the number of projections and the photon count
 
-The vertical axis $y$ (the rotation axis) is the weak direction. The beam is nearly parallel,
-so a voxel model's rays almost never cross horizontal voxel faces. Its projection is then a
-staircase in the vertical sub-voxel position (sec. 3.3). The thesis found the same, with its
-largest translation errors along $Y$. Integrated sub-rays (`ExperimentConfig(subrays=2)`)
-reduce this error.
+The vertical axis $y$ (the rotation axis) is the weak direction of the thesis's chord model.
+The beam is nearly parallel, so its rays almost never cross horizontal voxel faces, and the
+projection of a voxel grain is a staircase in the vertical sub-voxel position (sec. 3.3). The
+thesis found the same, with its largest translation errors along $Y$. Joseph's model
+interpolates the voxels along each ray, so its projection moves continuously with the grain:
+with it the $y$ error is as small as the others (`ExperimentConfig(method="jacobs")` runs the
+chord model for comparison). The rotation errors are largest for the grains closest to spheres
+or spheroids: these grains are homogeneous, so a rotation about a near-symmetry axis changes
+their projections very little, and small reconstruction errors move it far.
 """),
     code(r"""
 plot_accuracy(results)

@@ -5,12 +5,12 @@ and of the tube, Poisson noise, source drift): independent of the D-DPC voxel mo
 is the applied motion.  Small version (``--quick``): 5 grains, 0.448 mm voxels (grains ~9
 voxels across), 96-angle full scans.
 
-Tolerances: in x and z the recovered translation must be sub-voxel to 0.15 voxel (the
-discretisation error of 9-voxel grains; measured 0.06-0.09); along the rotation axis y the
-lumped-beam chord model of a nearly parallel beam is a staircase over one voxel (rays almost
-never cross horizontal voxel faces, thesis sec. 3.3), so half a voxel bounds the error there.
-The baselines work on full reconstructions of both states and must find the translation to
-0.1 voxel.
+Tolerances: the recovered translation must be sub-voxel to 0.15 voxel (the discretisation
+error of 9-voxel grains; measured up to 0.11 in x and z).  With the default Joseph model this
+holds along the rotation axis y as well; the thesis's chord model of a nearly parallel beam is
+a staircase over one voxel along y (rays almost never cross horizontal voxel faces, sec. 3.3),
+so with ``--method jacobs`` only half a voxel bounds the error there.  The baselines work on
+full reconstructions of both states and must find the translation to 0.1 voxel.
 """
 import json
 
@@ -36,8 +36,9 @@ def test_quick_experiment_end_to_end(tmp_path):
     assert seg["dice_min"] > 0.9
     assert r["sart_scan1"]["epsilon"] < 0.1
     shift = np.array(r["config"]["translation"]) / h
-    _check(r["ddpc"]["scan2"]["table"], np.zeros(3), 0.15, 0.5)
-    _check(r["ddpc"]["scan3"]["table"], shift, 0.15, 0.5)
+    assert r["config"]["method"] == "joseph"
+    _check(r["ddpc"]["scan2"]["table"], np.zeros(3), 0.15, 0.15)
+    _check(r["ddpc"]["scan3"]["table"], shift, 0.15, 0.15)
     _check(r["baselines"]["idtrack"]["table"], shift, 0.1, 0.1)
     _check(r["baselines"]["dvdic_all"]["table"], shift, 0.1, 0.1)
     assert r["baselines"]["idtrack"]["paired"] == 5

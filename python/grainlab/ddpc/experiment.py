@@ -56,7 +56,13 @@ THESIS_TABLES = {
 class ExperimentConfig:
     """Parameters of :func:`run_experiment` (lengths in mm).  ``binning`` merges b x b
     detector pixels and uses b x 0.112 mm voxels: 1 is the thesis's resolution (grains ~36
-    voxels across), 2 (default) a quarter of the pixels for a run of a few minutes."""
+    voxels across), 2 (default) a quarter of the pixels for a run of a few minutes.
+
+    ``method`` is the projection model of both SART and D-DPC (one system matrix, (2.38)):
+    ``"joseph"`` (default; interpolated voxels, continuous in the grain motion, analytic
+    Jacobian) or ``"jacobs"`` (the thesis's chord model, with ``jacobian="secant"``), whose
+    staircase in sub-voxel motions along the rotation axis of the near-parallel beam limits
+    the accuracy along y (sec. 3.3)."""
 
     seed: int = 0
     n_grains: int = 15
@@ -80,8 +86,8 @@ class ExperimentConfig:
     grain_size: float = 4.0
     max_iterations: int = 60
     subrays: int = 1
-    method: str = "jacobs"
-    jacobian: str = "secant"
+    method: str = "joseph"
+    jacobian: str = "analytic"
     baselines: bool = True
 
     @property
