@@ -57,6 +57,22 @@ def test_fisher_blocks_are_jtj(rng):
     assert ev.min() < 1e-8 * ev.max()                      # one projection: singular (3.14)
 
 
+def test_monte_carlo_matches_fisher_at_grid_aligned_views_with_joseph():
+    """The thesis's check case, theta = 0 and 90 degrees: the rays run along the voxel grid, where
+    the chord model of a voxel grain is a staircase in sub-voxel motions (its scatter collapses
+    onto the steps: measured variance ratios ~0.02).  Joseph's interpolating model is smooth
+    there, so var(delta q) = sigma^2 M^-1 (3.10b) must hold: 300 draws, relative standard error
+    of a sample variance sqrt(2 / 299) = 8 %, 3 of them accepted (measured 1.05, 0.95, 0.97)."""
+    gs = ellipse_grain()
+    geo = Parallel2D(1.0, 60, [0.0, 90.0])
+    q_true = np.array([[0.3, -0.2, np.deg2rad(2.0)]])
+    n = 300
+    out = monte_carlo(gs, geo, q_true, sigma=0.5, n_realisations=n, seed=7, workers=2, method="joseph")
+    assert all(s[0] == "converged" for s in out["status"])
+    ratio = np.diag(out["covariance"][0]) / np.diag(out["predicted"][0])
+    assert np.all(np.abs(ratio - 1) < 3 * np.sqrt(2 / (n - 1))), ratio
+
+
 @pytest.mark.slow
 def test_monte_carlo_matches_fisher_prediction():
     """var(delta q) = sigma^2 M^-1 (3.10b) against 300 noisy correlations.  The sample variance of

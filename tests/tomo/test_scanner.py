@@ -178,3 +178,52 @@ def test_detector_noise_statistics(rng):
     var = (p - p.mean(axis=0)).var(axis=0, ddof=1).mean()      # the flat's share is common to all angles
     expected = detector_sigma(30500.0) ** 2 / 2 / 30000.0 ** 2
     assert abs(var / expected - 1) < 5 * np.sqrt(2 / p.size) + 0.01
+
+
+def test_textured_ellipsoid_line_integrals_match_quadrature(rng):
+    """mu (1 + g . xi + xi^T H xi) integrated along random rays: the closed form against
+    Gauss-Legendre quadrature of the field itself on the chord, whose ends are found here
+    independently (roots of |S^-1 R^T (o + t d - c)|^2 = 1).  The integrand is a quadratic in
+    t, so 3-point Gauss is exact: agreement to round-off."""
+    semi = np.array([1.5, 2.0, 2.4])
+    rot = Rotation.random(random_state=3).as_matrix()
+    g = 0.1 * rng.normal(size=3)
+    m = rng.normal(size=(3, 3))
+    e = Ellipsoid(np.array([0.3, -0.2, 0.5]), semi, rot, 0.05, g, 0.03 * (m + m.T))
+    o = rng.normal(size=(200, 3)) + np.array([0.0, 0.0, -10.0])
+    d = rng.normal(size=(200, 3)) * 0.2 + np.array([0.0, 0.0, 1.0])
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    p = e.line_integrals(o, d, -np.inf, np.inf)
+    x_gl, w_gl = np.polynomial.legendre.leggauss(3)
+    hits = 0
+    for k in range(len(o)):
+        q0 = ((o[k] - e.center) @ rot) / semi
+        q1 = (d[k] @ rot) / semi
+        disc = (q0 @ q1) ** 2 - (q1 @ q1) * (q0 @ q0 - 1)
+        if disc <= 0:
+            assert p[k] == 0.0
+            continue
+        hits += 1
+        t1 = (-(q0 @ q1) - np.sqrt(disc)) / (q1 @ q1)
+        t2 = (-(q0 @ q1) + np.sqrt(disc)) / (q1 @ q1)
+        t = 0.5 * (t1 + t2) + 0.5 * (t2 - t1) * x_gl
+        pts = o[k][None] + t[:, None] * d[k][None]
+        # points a hair inside the chord: the field's inside test is exact there
+        vals = e.field([pts[:, j] for j in range(3)])
+        assert np.all(vals > 0)
+        ref = 0.5 * (t2 - t1) * (w_gl @ vals)
+        assert p[k] == pytest.approx(ref, rel=1e-12, abs=1e-15)
+    assert hits > 50
+    with pytest.raises(ValueError, match="negative"):
+        Ellipsoid(np.zeros(3), semi, rot, 1.0, np.array([1.0, 0.0, 0.0]))
+
+
+def test_syringe_texture_keeps_the_grains_in_place():
+    plain, textured = syringe(6, seed=2), syringe(6, seed=2, texture=0.2)
+    for a, b in zip(plain.grains, textured.grains):
+        assert np.array_equal(a.center, b.center) and np.array_equal(a.rotation, b.rotation)
+        assert b.textured and not a.textured
+        # the attenuation varies by up to ~ +-20 % inside
+        pts = b.center[:, None] + (b.rotation * b.semi_axes) @ np.random.default_rng(0).uniform(-0.5, 0.5, (3, 400))
+        vals = b.field([pts[j] for j in range(3)]) / b.mu
+        assert 0.8 - 1e-12 <= vals.min() and vals.max() <= 1.2 + 1e-12 and vals.std() > 0.01

@@ -84,6 +84,7 @@ class ExperimentConfig:
     syringe_diameter: float = 10.0
     syringe_height: float = 30.0
     grain_size: float = 4.0
+    grain_texture: float = 0.0
     max_iterations: int = 60
     subrays: int = 1
     method: str = "joseph"
@@ -215,7 +216,7 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
     # -- the sample and its states ------------------------------------------------------------
     t0 = time.perf_counter()
     sample = sc.syringe(config.n_grains, seed=config.seed, diameter=config.syringe_diameter,
-                        height=config.syringe_height, grain_size=config.grain_size)
+                        height=config.syringe_height, grain_size=config.grain_size, texture=config.grain_texture)
     state3 = sample.rigid_motion(config.translation)
     rot_rng = _rng(config, 99)
     axes = Rotation.random(config.n_grains, random_state=rot_rng.integers(2**31)).as_rotvec()

@@ -64,14 +64,18 @@ def realistic_noise(projections, g_min: float, g_max: float, rng: np.random.Gene
     return (-np.log(g_noisy / g_max) / rho).astype(p.dtype)
 
 
-def fisher(grains: GrainSet, geometry, q=None, subrays: int = 1, secant_step=None) -> np.ndarray:
+def fisher(grains: GrainSet, geometry, q=None, subrays: int = 1, secant_step=None,
+           method: str = "jacobs") -> np.ndarray:
     """Per-grain Fisher blocks M_i = J_i^T J_i, shape (n_grains, d, d) (3.9a), (3.13), from the
-    analytic Jacobian or, with ``secant_step``, the thesis's finite differences (3.12)."""
-    return grains.block_jacobian(geometry, q, subrays=subrays, secant_step=secant_step).gram_blocks()
+    analytic Jacobian or, with ``secant_step``, the thesis's finite differences (3.12), of the
+    projection model ``method`` (the chord model or ``"joseph"``)."""
+    return grains.block_jacobian(geometry, q, subrays=subrays, secant_step=secant_step,
+                                 method=method).gram_blocks()
 
 
 def monte_carlo(grains: GrainSet, geometry, q_true, sigma: float, n_realisations: int = 100, seed: int = 0,
-                workers: int | None = None, subrays: int = 1, fisher_secant_step=None, **correlate_options) -> dict:
+                workers: int | None = None, subrays: int = 1, fisher_secant_step=None, method: str = "jacobs",
+                **correlate_options) -> dict:
     """Empirical covariance of the D-DPC error under Gaussian noise, beside its prediction.
 
     Projections of the grains at ``q_true`` (the projection model itself, so that the only
@@ -83,7 +87,9 @@ def monte_carlo(grains: GrainSet, geometry, q_true, sigma: float, n_realisations
     the adaptive secant) -- other options go to :func:`correlate`.  The prediction uses the analytic Jacobian, or with
     ``fisher_secant_step`` the thesis's finite differences of that step (3.12) -- the choice for
     views along the voxel grid (0 and 90 degrees), where the chord model is a staircase in
-    sub-voxel motions and only a secant over the staircase sees its slope.  A singular M_i
+    sub-voxel motions and only a secant over the staircase sees its slope.  With
+    ``method="joseph"`` (data, solves and prediction all in Joseph's interpolating model) there
+    is no staircase and the analytic prediction holds at those views too.  A singular M_i
     (e.g. one projection, (3.14)) gives a NaN prediction for that grain.
 
     Returns a dict: ``dq`` (n_realisations, n_grains, d), ``covariance`` (n_grains, d, d) the
@@ -93,9 +99,9 @@ def monte_carlo(grains: GrainSet, geometry, q_true, sigma: float, n_realisations
     q_true = grains._motion(q_true)
     if int(n_realisations) != n_realisations or n_realisations < 2:
         raise ValueError("n_realisations must be an integer >= 2")
-    clean = grains.project(geometry, q_true, subrays=subrays)
+    clean = grains.project(geometry, q_true, subrays=subrays, method=method)
     seeds = np.random.SeedSequence(seed).spawn(int(n_realisations))
-    options = {"gray_affine": False, "subrays": subrays, "sigma": sigma, "jacobian": "analytic"}
+    options = {"gray_affine": False, "subrays": subrays, "sigma": sigma, "jacobian": "analytic", "method": method}
     options.update(correlate_options)
 
     def one(ss):
@@ -106,7 +112,7 @@ def monte_carlo(grains: GrainSet, geometry, q_true, sigma: float, n_realisations
     with ThreadPoolExecutor(max_workers=workers or 1) as pool:
         results = list(pool.map(one, seeds))
     dq = np.stack([r[0] for r in results])
-    m = fisher(grains, geometry, q_true, subrays=subrays, secant_step=fisher_secant_step)
+    m = fisher(grains, geometry, q_true, subrays=subrays, secant_step=fisher_secant_step, method=method)
     predicted = np.full(m.shape, np.nan)
     for i, mi in enumerate(m):
         ev = np.linalg.eigvalsh(mi)

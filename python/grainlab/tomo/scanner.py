@@ -59,12 +59,23 @@ def _moved_pose(center, rotation, translation, rotvec, about):
 # -- bodies ------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Ellipsoid:
-    """Homogeneous ellipsoid: semi-axes along the columns of ``rotation`` (local -> sample)."""
+    """Ellipsoid with semi-axes along the columns of ``rotation`` (local -> sample).
+
+    Attenuation mu (1 + g . xi + xi^T H xi) at local coordinates xi = R^T (x - center):
+    homogeneous by default; ``gradient`` g (1/length) and the symmetric ``curvature`` H
+    (1/length^2) give a grain internal texture that turns with it, so that its rotation is
+    visible even where its shape is nearly symmetric.  Line integrals stay closed-form: on a
+    chord of length L with midpoint m (relative to the centre, sample frame) and direction d,
+    the integral is mu [L (1 + g_s . m + m^T H_s m) + L^3 / 12 d^T H_s d], g_s = R g,
+    H_s = R H R^T.
+    """
 
     center: np.ndarray
     semi_axes: np.ndarray
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
     mu: float = 1.0
+    gradient: np.ndarray | None = None
+    curvature: np.ndarray | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "center", np.asarray(self.center, dtype=np.float64).reshape(3))
@@ -76,6 +87,24 @@ class Ellipsoid:
         if not np.allclose(rot.T @ rot, np.eye(3), atol=1e-9):
             raise ValueError("ellipsoid rotation must be orthogonal")
         object.__setattr__(self, "rotation", rot)
+        g = np.zeros(3) if self.gradient is None else np.asarray(self.gradient, dtype=np.float64).reshape(3)
+        h = np.zeros((3, 3)) if self.curvature is None else np.asarray(self.curvature, dtype=np.float64).reshape(3, 3)
+        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(h))):
+            raise ValueError("ellipsoid gradient and curvature must be finite")
+        if not np.allclose(h, h.T, rtol=0, atol=1e-12 * max(np.abs(h).max(), 1e-300)):
+            raise ValueError("ellipsoid curvature must be a symmetric 3 x 3 matrix")
+        # xi = S eta with |eta| <= 1: 1 + g.xi + xi^T H xi >= 1 - |S g| - ||S H S||_2
+        sg = np.linalg.norm(semi * g)
+        shs = np.abs(np.linalg.eigvalsh(semi[:, None] * h * semi[None, :])).max()
+        if sg + shs >= 1.0:
+            raise ValueError(f"ellipsoid texture makes the attenuation negative inside "
+                             f"(|S g| + ||S H S|| = {sg + shs:.3g} >= 1)")
+        object.__setattr__(self, "gradient", g)
+        object.__setattr__(self, "curvature", h)
+
+    @property
+    def textured(self) -> bool:
+        return bool(np.any(self.gradient) or np.any(self.curvature))
 
     @property
     def bounding_radius(self) -> float:
@@ -96,11 +125,27 @@ class Ellipsoid:
         return replace(self, center=c, rotation=r)
 
     def line_integrals(self, origins, directions, t_lo, t_hi) -> np.ndarray:
-        length, _ = _quadric_chord(origins, directions, t_lo, t_hi, self.center, self.rotation, self.semi_axes)
-        return self.mu * length
+        length, mid = _quadric_chord(origins, directions, t_lo, t_hi, self.center, self.rotation, self.semi_axes)
+        if not self.textured:
+            return self.mu * length
+        g_s = self.rotation @ self.gradient
+        h_s = self.rotation @ self.curvature @ self.rotation.T
+        inner = 1.0 + mid @ g_s + np.einsum("...i,ij,...j->...", mid, h_s, mid)
+        along = np.einsum("...i,ij,...j->...", directions, h_s, directions)
+        return self.mu * (length * inner + length ** 3 / 12.0 * along)
 
     def field(self, coords) -> np.ndarray:
-        return self.mu * _inside_quadric(coords, self.center, self.rotation, self.semi_axes)
+        inside = _inside_quadric(coords, self.center, self.rotation, self.semi_axes)
+        if not self.textured:
+            return self.mu * inside
+        # local coordinates xi_i = sum_j (x_j - c_j) R_ji
+        rel = [coords[j] - self.center[j] for j in range(3)]
+        xi = [sum(rel[j] * self.rotation[j, i] for j in range(3)) for i in range(3)]
+        value = 1.0 + sum(self.gradient[i] * xi[i] for i in range(3))
+        for i in range(3):
+            for j in range(3):
+                value = value + self.curvature[i, j] * xi[i] * xi[j]
+        return self.mu * inside * value
 
 
 def _cylinder_interval(o, d, radius, half_height):
@@ -334,7 +379,7 @@ def _inside_tube(g, tube: Tube, gap: float) -> bool:
 # -- sample generators -------------------------------------------------------------------------------
 def syringe(n_grains: int = 15, seed: int = 0, diameter: float = 10.0, height: float = 30.0, wall: float = 0.8,
             grain_size: float = 4.0, elongation: float = 0.25, mu_grain=(0.045, 0.055), mu_container: float = 0.02,
-            max_tries: int = 200_000) -> Sample:
+            texture: float = 0.0, max_tries: int = 200_000) -> Sample:
     """The sec. 2.8 specimen: ``n_grains`` limestone-like ellipsoidal grains of mean diameter
     ``grain_size`` (semi-axes ``grain_size / 2 * (1 +- elongation)``, random orientation) in a
     polypropylene syringe of inner ``diameter``, ``height`` and ``wall`` thickness, axis e_y,
@@ -342,6 +387,12 @@ def syringe(n_grains: int = 15, seed: int = 0, diameter: float = 10.0, height: f
     polypropylene ~0.02/mm at 100 kV).  Grains are deposited one by one: each is lowered at
     random positions until it rests (exact ellipsoid overlap test, 0.05 mm gaps), and the lowest
     resting place is kept -- deterministic for a seed.
+
+    ``texture`` > 0 gives every grain an internal attenuation variation of up to about
+    +-``texture`` (relative): a random gradient and a random quadratic term (:class:`Ellipsoid`),
+    drawn from a stream of their own, so the grains' shapes and places do not change with it.
+    Real grains are not homogeneous; a homogeneous grain close to a sphere or a spheroid shows
+    almost nothing of a rotation about its near-symmetry axis.
     """
     rng = np.random.default_rng(seed)
     if n_grains < 1:
@@ -385,6 +436,21 @@ def syringe(n_grains: int = 15, seed: int = 0, diameter: float = 10.0, height: f
             raise ValueError(f"could not place {n_grains} grains of {grain_size} mm in the syringe "
                              f"({len(grains)} placed); lower n_grains or grain_size")
         grains.append(best)
+    if texture > 0:
+        if not texture < 1.0:
+            raise ValueError(f"texture must be in [0, 1), got {texture!r}")
+        tex = np.random.default_rng([seed, 7531])
+        textured = []
+        for g in grains:
+            a = g.semi_axes
+            grad = tex.normal(size=3)
+            grad *= 0.5 * texture / np.linalg.norm(a * grad)          # |S g| = texture / 2
+            m = tex.normal(size=(3, 3))
+            curv = (m + m.T) / 2
+            sc = a[:, None] * curv * a[None, :]
+            curv *= 0.5 * texture / np.abs(np.linalg.eigvalsh(sc)).max()   # ||S H S|| = texture / 2
+            textured.append(replace(g, gradient=grad, curvature=curv))
+        grains = textured
     return Sample(tuple(grains), tube)
 
 
