@@ -90,6 +90,8 @@ def _ddpc_experiment(args) -> int:
     else:
         config = ExperimentConfig(seed=args.seed, n_grains=args.grains, binning=args.binning, n_angles=args.angles,
                                   baselines=not args.no_baselines)
+    if args.texture:
+        config = dataclasses.replace(config, grain_texture=args.texture)
     if args.method is not None:
         # the chord model's derivative needs the adaptive secant; Joseph's analytic one is bounded
         config = dataclasses.replace(config, method=args.method,
@@ -205,6 +207,8 @@ def main(argv=None) -> int:
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--no-baselines", action="store_true", help="skip the scan-3 reconstruction and the baselines")
     e.add_argument("--quick", action="store_true", help="a small version (5 grains, binning 4, 96 angles) for a smoke run")
+    e.add_argument("--texture", type=float, default=0.0,
+                   help="internal attenuation variation of the grains, relative (default 0: homogeneous)")
     e.add_argument("--method", choices=("jacobs", "joseph"), default=None,
                    help="D-DPC projection model: 'joseph' (interpolated voxels, the default) or 'jacobs' "
                         "(the thesis's chord model)")
