@@ -93,9 +93,7 @@ def _ddpc_experiment(args) -> int:
     if args.texture:
         config = dataclasses.replace(config, grain_texture=args.texture)
     if args.method is not None:
-        # the chord model's derivative needs the adaptive secant; Joseph's analytic one is bounded
-        config = dataclasses.replace(config, method=args.method,
-                                     jacobian="analytic" if args.method == "joseph" else "secant")
+        config = dataclasses.replace(config, method=args.method)   # with that model's own Jacobian
     results = run_experiment(config, workdir=out, progress=not args.quiet, log=None if args.quiet else print)
     text = tables_markdown(results)
     with open(md_path, "w") as f:

@@ -60,9 +60,10 @@ class ExperimentConfig:
 
     ``method`` is the projection model of both SART and D-DPC (one system matrix, (2.38)):
     ``"joseph"`` (default; interpolated voxels, continuous in the grain motion, analytic
-    Jacobian) or ``"jacobs"`` (the thesis's chord model, with ``jacobian="secant"``), whose
+    Jacobian) or ``"jacobs"`` (the thesis's chord model, with the adaptive secant), whose
     staircase in sub-voxel motions along the rotation axis of the near-parallel beam limits
-    the accuracy along y (sec. 3.3)."""
+    the accuracy along y (sec. 3.3).  ``jacobian`` None picks that pairing; a name from
+    :data:`~grainlab.ddpc.correlate.JACOBIANS` overrides it."""
 
     seed: int = 0
     n_grains: int = 15
@@ -88,12 +89,20 @@ class ExperimentConfig:
     max_iterations: int = 60
     subrays: int = 1
     method: str = "joseph"
-    jacobian: str = "analytic"
+    jacobian: str | None = None
     baselines: bool = True
 
     @property
     def voxel_size(self) -> float:
         return 0.112 * self.binning
+
+    @property
+    def ddpc_options(self) -> dict:
+        """The projection-model options of every D-DPC solve (:func:`measure`): the beam, the
+        model and its Jacobian -- analytic for Joseph's bounded derivative, the adaptive secant
+        for the chord model's staircase, unless ``jacobian`` says otherwise."""
+        jacobian = self.jacobian or ("analytic" if self.method == "joseph" else "secant")
+        return {"subrays": self.subrays, "method": self.method, "jacobian": jacobian}
 
     @classmethod
     def quick(cls, seed: int = 0, n_grains: int = 5) -> "ExperimentConfig":
@@ -328,8 +337,7 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
     ddpc = {}
     for name, p in (("scan2", p2), ("scan3", p3), ("scan4", p4)):
         t0 = time.perf_counter()
-        res = measure(grains, g4, p[sel4], sigma, container, config.max_iterations, subrays=config.subrays,
-                      method=config.method, jacobian=config.jacobian)
+        res = measure(grains, g4, p[sel4], sigma, container, config.max_iterations, **config.ddpc_options)
         tick(f"ddpc_{name}", t0)
         q = res.q[match]
         err = q - truth[name]
@@ -348,7 +356,7 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
         sel = [pos[a] for a in angles_k]
         t0 = time.perf_counter()
         res = measure(grains, sparse_geom.select(sel), p3[sel], sigma, container, config.max_iterations,
-                      subrays=config.subrays, method=config.method, jacobian=config.jacobian)
+                      **config.ddpc_options)
         err = res.q[match] - truth["scan3"]
         study[f"projections_{k}"] = {"angles": angles_k, "error": motion_table(err, h),
                                      "seconds": time.perf_counter() - t0, "message": res.message}
@@ -359,8 +367,7 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
         p_ref = noisy.projections(sample, _rng(config, 6))
         p_ref2 = noisy.projections(sample, _rng(config, 7))
         sig = noise_sigma(p_ref, p_ref2, affine=True)
-        res = measure(grains, g4, p[sel4], sig, container, config.max_iterations, subrays=config.subrays,
-                      method=config.method, jacobian=config.jacobian)
+        res = measure(grains, g4, p[sel4], sig, container, config.max_iterations, **config.ddpc_options)
         err = res.q[match] - truth["scan3"]
         study[f"photons_{i0:g}"] = {"snr": snr(p_ref, p_ref2, affine=True), "sigma": sig,
                                    "error": motion_table(err, h), "message": res.message}

@@ -273,21 +273,18 @@ void grain_jacobian(const GrainSetView<D, T>& gs, const double* q, const Detecto
           for (int s = 0; s < n_sub; ++s) {
             const Ray<D> lab = subray<D>(row, j, s, subrays);
             const Ray<D> ref = m.to_reference(lab);
-            Vec<D> g_o, g_d;
+            // dP/do' and dP/dd' from the model's own walk and gradient policy
+            const auto add = [&](auto walk, auto policy) {
+              if (!walk(ref, grid, policy)) return;
+              const RayJacobian<D> rj = ray_jacobian<D>(m, w, lab);
+              const double weight = ps ? std::exp(-(ps[s] - p_min)) / norm : 1.0;
+              dp += weight * (rj.do_dq * policy.g_o + rj.dd_dq * policy.g_d);
+            };
             if (joseph) {
-              JosephJacobianPolicy<D, T> policy{gs.voxels(g)};
-              if (!walk_joseph<D>(ref, grid, policy)) continue;
-              g_o = policy.g_o;
-              g_d = policy.g_d;
+              add(JosephWalk{}, JosephJacobianPolicy<D, T>{gs.voxels(g)});
             } else {
-              JacobianPolicy<D, T> policy{gs.voxels(g), ref.dir.cwiseInverse()};
-              if (!walk_jacobs<D>(ref, grid, policy)) continue;
-              g_o = policy.g_o;
-              g_d = policy.g_d;
+              add(JacobsWalk{}, JacobianPolicy<D, T>{gs.voxels(g), ref.dir.cwiseInverse()});
             }
-            const RayJacobian<D> rj = ray_jacobian<D>(m, w, lab);
-            const double weight = ps ? std::exp(-(ps[s] - p_min)) / norm : 1.0;
-            dp += weight * (rj.do_dq * g_o + rj.dd_dq * g_d);
           }
           for (int k = 0; k < nd; ++k) out[k] = dp(k);
         }
