@@ -55,9 +55,10 @@ struct PairForce {
   Vec3 torque_i = Vec3::Zero();
   Vec3 torque_j = Vec3::Zero();
   double normal_force = 0.0;     // total (elastic + viscous, clipped) normal force
+  double elastic_normal_force = 0.0;
+  double overlap = 0.0;
   double kn = 0.0;               // K_N, for time-step and stiffness estimates
   double kt = 0.0;
-  double elastic_energy = 0.0;   // normal + tangential stored energy
   bool sliding = false;
 };
 
@@ -137,14 +138,21 @@ struct HertzMindlin {
     out.torque_i = -ai * nxft;
     out.torque_j = -aj * nxft;
     out.normal_force = fn;
+    out.elastic_normal_force = fn_elastic;
+    out.overlap = h;
     out.kn = kn;
     out.kt = kt;
-    out.elastic_energy = 0.4 * fn_elastic * h + 0.5 * ft.squaredNorm() / kt;  // kt > 0: h > 0 here
 
     hist.tangential = ft;
     hist.normal = n;
     hist.kt = kt;
     return out;
+  }
+
+  // Normal + tangential energy stored in a contact that evaluate() just gave `f`, with the
+  // tangential force `ft` it stored (kept out of evaluate: only the last step of a run asks).
+  static double elastic_energy(const PairForce& f, const Vec3& ft) {
+    return 0.4 * f.elastic_normal_force * f.overlap + 0.5 * ft.squaredNorm() / f.kt;  // kt > 0: h > 0
   }
 };
 

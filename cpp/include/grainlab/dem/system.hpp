@@ -7,8 +7,9 @@
 // eps_dot o r_ij in the relative velocity.
 //
 // Determinism (results independent of the thread count, bit for bit):
-//  * the contact loop writes each pair's force into its own slot, and grains gather their
-//    pairs in list order (first as i, then as j), so no atomics and no order changes;
+//  * each grain adds its pairs' forces in one fixed order (the pairs where it is second, then
+//    those where it is first, each in list order): on one thread straight from the contact
+//    loop, on several by gathering from per-pair slots -- no atomics, the same sums;
 //  * sums over pairs (stress, energy, stiffness) are taken per fixed block of pairs and the
 //    blocks added in order, so the partition does not depend on the team size.
 #pragma once
@@ -16,6 +17,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstdint>
 #include <vector>
 
 #include "grainlab/common/parallel.hpp"
@@ -38,7 +40,8 @@ struct CellControl {
   double max_strain_rate = kInf;       // |Ldot/L| cap (from a requested inertial number)
 };
 
-// Sums over pairs and grains at the last force evaluation.
+// Sums over pairs and grains at the last force evaluation.  Energy, stiffest contact and largest
+// overlap only where all measures were asked (every call from Python; the last step of run()).
 struct Measures {
   Mat3 contact_stress = Mat3::Zero();  // (1/V) sum F_ij r_ij^T   (4.6), compression > 0
   Mat3 kinetic_stress = Mat3::Zero();  // (1/V) sum m v' v'^T
@@ -99,30 +102,58 @@ class System {
 
   // Forces at the current positions (and half-step velocities); fills `measures`.  The list
   // is checked here unless the caller already did (run() does it inside the drift).  The
-  // elastic energy is summed only when `all_measures` (run() asks on its last step), and the
-  // Voigt sums only then or when a stress-controlled axis needs them for the cell damping.
+  // energy, stiffest-contact and largest-overlap measures are taken only when `all_measures`
+  // (run() asks on its last step), and the Voigt sums only then or when a stress-controlled
+  // axis needs them for the cell damping.
+  // With kick_dt, also the second half kick of the step and the kinetic stress after it.
   void compute_forces(double dt, bool list_checked = false, bool all_measures = true, double kick_dt = 0.0) {
     if (!list_checked && list.needs_rebuild(s, cell)) rebuild();
     bool stress_control = false;
     for (int a = 0; a < 3; ++a) stress_control |= control.mode[a] == AxisControl::stress;
     const bool want_voigt = all_measures || stress_control;
-    const bool want_energy = all_measures;
-    const index_t n = size();
     const index_t n_pairs = list.size();
     pair_load.resize(n_pairs);
     pair_normal_force.resize(n_pairs);
     touching.resize(n_pairs);
     sliding.resize(n_pairs);
-    const Vec3 eps_dot = cell.strain_rate();
+    // One thread: each pair adds its force to its two grains as it goes (no pair buffer to
+    // write and read back).  Several: pairs store their loads and grains gather them.  Both
+    // add a grain's pairs in the same order, so the two paths agree bit for bit.
+    if (max_threads() == 1) {
+      pair_pass<true>(dt, want_voigt, all_measures);
+    } else {
+      pair_pass<false>(dt, want_voigt, all_measures);
+      gather_loads();
+    }
+    if (kick_dt != 0.0) half_kick(kick_dt);
+  }
 
-    constexpr index_t block = 2048;
-    const index_t n_blocks = (n_pairs + block - 1) / block;
+  // sum m v' v'^T / V over fixed blocks of grains, added in block order.
+  static constexpr index_t kGrainBlock = 256;
+  // Sums over pairs are taken per fixed block of pairs, added in block order (small blocks:
+  // they are also the unit the threads share, and the last one is short).
+  static constexpr index_t kPairBlock = 256;
+
+ private:
+  // The contact loop.  kScatter (one thread only): forces and torques go straight into the
+  // grains in pair order.  For grain i that order is: the pairs where i is second (their first
+  // grain is smaller, so they come earlier in the list), then the pairs where i is first --
+  // exactly the order gather_loads() uses.
+  template <bool kScatter>
+  void pair_pass(double dt, bool want_voigt, bool all_measures) {
+    const index_t n_pairs = list.size();
+    const Vec3 eps_dot = cell.strain_rate();
+    if constexpr (kScatter) {
+      std::fill(force.begin(), force.end(), Vec3::Zero());
+      std::fill(torque.begin(), torque.end(), Vec3::Zero());
+    }
+    const index_t n_blocks = (n_pairs + kPairBlock - 1) / kPairBlock;
     std::vector<Measures> partial(n_blocks);
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (!kScatter)
     for (index_t bk = 0; bk < n_blocks; ++bk) {
       Measures acc;
-      const index_t p_end = std::min(n_pairs, (bk + 1) * block);
-      for (index_t p = bk * block; p < p_end; ++p) {
+      const index_t p_end = std::min(n_pairs, (bk + 1) * kPairBlock);
+      for (index_t p = bk * kPairBlock; p < p_end; ++p) {
         const index_t i = list.first[p], j = list.second[p];
         const Vec3 r = cell.branch(s[i], s[j]);
         const double sum_r = radius[i] + radius[j];
@@ -135,7 +166,7 @@ class System {
         }
         const double dist = std::sqrt(dist2);
         PairKinematics c;
-        c.n = r / dist;
+        c.n = r * (1.0 / dist);
         c.overlap = sum_r - dist;
         c.ri = radius[i];
         c.rj = radius[j];
@@ -146,18 +177,28 @@ class System {
         c.wj = w[j];
         c.dt = dt;
         const PairForce f = law.evaluate(c, hist);
-        pair_load[p] = PairLoad{f.force, f.torque_i, f.torque_j};
         pair_normal_force[p] = f.normal_force;
         touching[p] = 1;
         sliding[p] = f.sliding;
+        if constexpr (kScatter) {
+          pair_load[p].force = f.force;   // kept for contact output; torques are not needed
+          force[i] -= f.force;
+          force[j] += f.force;
+          torque[i] += f.torque_i;
+          torque[j] += f.torque_j;
+        } else {
+          pair_load[p] = PairLoad{f.force, f.torque_i, f.torque_j};
+        }
         acc.contact_stress.noalias() += f.force * r.transpose();
         if (want_voigt) {
           const Vec3 n2 = c.n.cwiseProduct(c.n);
           acc.voigt_modulus += (f.kn * n2.cwiseProduct(n2) + f.kt * n2.cwiseProduct(Vec3::Ones() - n2)) * dist2;
         }
-        if (want_energy) acc.elastic_energy += f.elastic_energy;
-        acc.max_kn_over_mass = std::max(acc.max_kn_over_mass, f.kn / c.mass);
-        acc.max_overlap_fraction = std::max(acc.max_overlap_fraction, 0.5 * c.overlap / std::min(c.ri, c.rj));
+        if (all_measures) {
+          acc.elastic_energy += Law::elastic_energy(f, hist.tangential);
+          acc.max_kn_over_mass = std::max(acc.max_kn_over_mass, f.kn / c.mass);
+          acc.max_overlap_fraction = std::max(acc.max_overlap_fraction, 0.5 * c.overlap / std::min(c.ri, c.rj));
+        }
         ++acc.contacts;
         acc.sliding += f.sliding ? 1 : 0;
       }
@@ -178,46 +219,51 @@ class System {
     total.voigt_modulus /= volume;
     total.kinetic_stress = measures.kinetic_stress;
     measures = total;
+  }
 
-    // Each grain gathers its pairs in list order; with kick_dt the second half kick of the
-    // step and the kinetic stress are done in the same pass (fixed blocks of grains, their
-    // partial sums added in block order, as update_kinetic_stress).
-    const bool kick = kick_dt != 0.0;
+  // Each grain gathers its pairs: those where it is second, then those where it is first,
+  // each in list order (the order pair_pass<true> adds them in).
+  void gather_loads() {
+    const index_t n = size();
+#pragma omp parallel for schedule(static)
+    for (index_t i = 0; i < n; ++i) {
+      Vec3 f = Vec3::Zero(), tq = Vec3::Zero();
+      for (index_t q = list.second_offset[i]; q < list.second_offset[i + 1]; ++q) {
+        const index_t p = list.second_pairs[q];
+        if (!touching[p]) continue;
+        f += pair_load[p].force;
+        tq += pair_load[p].torque_j;
+      }
+      for (index_t p = list.first_offset[i]; p < list.first_offset[i + 1]; ++p) {
+        if (!touching[p]) continue;
+        f -= pair_load[p].force;
+        tq += pair_load[p].torque_i;
+      }
+      force[i] = f;
+      torque[i] = tq;
+    }
+  }
+
+  // The second half kick and the kinetic stress at the kicked velocities, in one pass over
+  // fixed blocks of grains (partial sums added in block order).
+  void half_kick(double kick_dt) {
+    const index_t n = size();
     const index_t n_gblocks = (n + kGrainBlock - 1) / kGrainBlock;
-    std::vector<std::array<double, 6>> kinetic(kick ? n_gblocks : 0);
+    std::vector<std::array<double, 6>> kinetic(n_gblocks);
 #pragma omp parallel for schedule(static)
     for (index_t bk = 0; bk < n_gblocks; ++bk) {
       std::array<double, 6> acc{};
       for (index_t i = bk * kGrainBlock; i < std::min(n, (bk + 1) * kGrainBlock); ++i) {
-        Vec3 f = Vec3::Zero(), tq = Vec3::Zero();
-        for (index_t p = list.first_offset[i]; p < list.first_offset[i + 1]; ++p) {
-          if (!touching[p]) continue;
-          f -= pair_load[p].force;
-          tq += pair_load[p].torque_i;
-        }
-        for (index_t q = list.second_offset[i]; q < list.second_offset[i + 1]; ++q) {
-          const index_t p = list.second_pairs[q];
-          if (!touching[p]) continue;
-          f += pair_load[p].force;
-          tq += pair_load[p].torque_j;
-        }
-        force[i] = f;
-        torque[i] = tq;
-        if (kick) {
-          v[i] += (0.5 * kick_dt / mass[i]) * f;
-          w[i] += (0.5 * kick_dt / inertia[i]) * tq;
-          add_kinetic(acc, i);
-        }
+        v[i] += (0.5 * kick_dt / mass[i]) * force[i];
+        w[i] += (0.5 * kick_dt / inertia[i]) * torque[i];
+        add_kinetic(acc, i);
       }
-      if (kick) kinetic[bk] = acc;
+      kinetic[bk] = acc;
     }
-    if (kick) set_kinetic_stress(kinetic);
+    set_kinetic_stress(kinetic);
   }
 
-
-  // sum m v' v'^T / V over fixed blocks of grains, added in block order.
-  static constexpr index_t kGrainBlock = 256;
-
+ public:
   void add_kinetic(std::array<double, 6>& acc, index_t i) const {
     const Vec3 mv = mass[i] * v[i];
     acc[0] += mv(0) * v[i](0);
