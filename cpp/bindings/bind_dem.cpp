@@ -96,7 +96,7 @@ py::dict pair_arrays(const HMSystem& sys, bool contacts_only) {
     j.mutable_data()[q] = sys.list.second[p];
     const PairHistory& h = sys.history[p];
     const bool have_force = p < static_cast<index_t>(sys.touching.size()) && sys.touching[p];
-    const Vec3 f_ij = have_force ? sys.pair_load[p].force : Vec3::Zero();
+    const Vec3 f_ij = have_force ? sys.pair_force[p] : Vec3::Zero();
     const Vec3 r = sys.cell.branch(sys.s[sys.list.first[p]], sys.s[sys.list.second[p]]);
     for (int a = 0; a < 3; ++a) {
       tangential.mutable_data()[3 * q + a] = h.tangential(a);
@@ -274,11 +274,7 @@ void bind_dem(py::module_& m) {
              sys.list.skin = sys.skin;
              sys.list.max_radius = *std::max_element(sys.radius.begin(), sys.radius.end());
              sys.list.builds = builds;
-             sys.update_pair_constants();
-             sys.touching.assign(m, 0);
-             sys.sliding.assign(m, 0);
-             sys.pair_load.resize(m);
-             sys.pair_normal_force.assign(m, 0.0);
+             sys.list_changed();
            }, py::arg("i"), py::arg("j"), py::arg("tangential_force"), py::arg("history_normal"),
            py::arg("tangential_stiffness"), py::arg("reference"), py::arg("reference_length"), py::arg("builds"));
 }

@@ -69,12 +69,9 @@ class System {
   double time = 0.0;
   index_t steps = 0;
 
-  // Per pair, what the last evaluation gave: the force on j and the two torques (read only
-  // where `touching`), and for output the total normal force and the sliding flag.
-  struct PairLoad {
-    Vec3 force, torque_i, torque_j;
-  };
-  std::vector<PairLoad> pair_load;
+  // Per pair, what the last evaluation gave, for output: the force on j (where `touching`), the
+  // total normal force and the sliding flag.
+  std::vector<Vec3> pair_force;
   std::vector<double> pair_normal_force;
   std::vector<char> touching, sliding;
 
@@ -85,10 +82,12 @@ class System {
 
   void rebuild() {
     list.build(s, radius, cell, skin, history);
-    update_pair_constants();
+    list_changed();
   }
 
-  void update_pair_constants() {
+  // After a new pair list: its constants, and per-pair buffers cleared (their slots now belong
+  // to other pairs).
+  void list_changed() {
     const index_t n_pairs = list.size();
     pair_sqrt_d.resize(n_pairs);
     pair_mass.resize(n_pairs);
@@ -98,6 +97,13 @@ class System {
       pair_sqrt_d[p] = std::sqrt(4.0 * radius[i] * radius[j] / (radius[i] + radius[j]));
       pair_mass[p] = mass[i] * mass[j] / (mass[i] + mass[j]);
     }
+    pair_force.assign(n_pairs, Vec3::Zero());
+    pair_normal_force.assign(n_pairs, 0.0);
+    touching.assign(n_pairs, 0);
+    sliding.assign(n_pairs, 0);
+    first_load.assign(n_pairs, GrainLoad{});
+    second_load.assign(n_pairs, GrainLoad{});
+    load_written.assign(n_pairs, 0);
   }
 
   // Forces at the current positions (and half-step velocities); fills `measures`.  The list
@@ -111,11 +117,7 @@ class System {
     bool stress_control = false;
     for (int a = 0; a < 3; ++a) stress_control |= control.mode[a] == AxisControl::stress;
     const bool want_voigt = all_measures || stress_control;
-    const index_t n_pairs = list.size();
-    pair_load.resize(n_pairs);
-    pair_normal_force.resize(n_pairs);
-    touching.resize(n_pairs);
-    sliding.resize(n_pairs);
+    if (static_cast<index_t>(touching.size()) != list.size()) list_changed();
     // One thread: each pair adds its force to its two grains as it goes (no pair buffer to
     // write and read back).  Several: pairs store their loads and grains gather them.  Both
     // add a grain's pairs in the same order, so the two paths agree bit for bit.
@@ -123,9 +125,8 @@ class System {
       pair_pass<true>(dt, want_voigt, all_measures);
     } else {
       pair_pass<false>(dt, want_voigt, all_measures);
-      gather_loads();
     }
-    if (kick_dt != 0.0) half_kick(kick_dt);
+    gather_and_kick(max_threads() > 1, kick_dt);
   }
 
   // sum m v' v'^T / V over fixed blocks of grains, added in block order.
@@ -135,6 +136,17 @@ class System {
   static constexpr index_t kPairBlock = 256;
 
  private:
+  // Several threads: what each pair adds to its first grain, stored at the pair's index, and to
+  // its second grain, stored at its place in that grain's CSR row (list.second_position), so
+  // that each grain reads its loads contiguously.  A pair out of contact holds zeros there
+  // (load_written says which slots hold a contact's load), which add exactly nothing: the
+  // grain sums start at +0 and so are never -0.
+  struct GrainLoad {
+    Vec3 force = Vec3::Zero(), torque = Vec3::Zero();
+  };
+  std::vector<GrainLoad> first_load, second_load;
+  std::vector<char> load_written;
+
   // The contact loop.  kScatter (one thread only): forces and torques go straight into the
   // grains in pair order.  For grain i that order is: the pairs where i is second (their first
   // grain is smaller, so they come earlier in the list), then the pairs where i is first --
@@ -162,6 +174,13 @@ class System {
         if (dist2 >= sum_r * sum_r) {
           if (hist.kt != 0.0) hist = PairHistory{};
           touching[p] = 0;
+          if constexpr (!kScatter) {
+            if (load_written[p]) {
+              first_load[p] = GrainLoad{};
+              second_load[list.second_position[p]] = GrainLoad{};
+              load_written[p] = 0;
+            }
+          }
           continue;
         }
         const double dist = std::sqrt(dist2);
@@ -180,14 +199,16 @@ class System {
         pair_normal_force[p] = f.normal_force;
         touching[p] = 1;
         sliding[p] = f.sliding;
+        pair_force[p] = f.force;
         if constexpr (kScatter) {
-          pair_load[p].force = f.force;   // kept for contact output; torques are not needed
           force[i] -= f.force;
           force[j] += f.force;
           torque[i] += f.torque_i;
           torque[j] += f.torque_j;
         } else {
-          pair_load[p] = PairLoad{f.force, f.torque_i, f.torque_j};
+          first_load[p] = GrainLoad{f.force, f.torque_i};
+          second_load[list.second_position[p]] = GrainLoad{f.force, f.torque_j};
+          load_written[p] = 1;
         }
         acc.contact_stress.noalias() += f.force * r.transpose();
         if (want_voigt) {
@@ -221,46 +242,42 @@ class System {
     measures = total;
   }
 
-  // Each grain gathers its pairs: those where it is second, then those where it is first,
-  // each in list order (the order pair_pass<true> adds them in).
-  void gather_loads() {
-    const index_t n = size();
-#pragma omp parallel for schedule(static)
-    for (index_t i = 0; i < n; ++i) {
-      Vec3 f = Vec3::Zero(), tq = Vec3::Zero();
-      for (index_t q = list.second_offset[i]; q < list.second_offset[i + 1]; ++q) {
-        const index_t p = list.second_pairs[q];
-        if (!touching[p]) continue;
-        f += pair_load[p].force;
-        tq += pair_load[p].torque_j;
-      }
-      for (index_t p = list.first_offset[i]; p < list.first_offset[i + 1]; ++p) {
-        if (!touching[p]) continue;
-        f -= pair_load[p].force;
-        tq += pair_load[p].torque_i;
-      }
-      force[i] = f;
-      torque[i] = tq;
-    }
-  }
-
-  // The second half kick and the kinetic stress at the kicked velocities, in one pass over
-  // fixed blocks of grains (partial sums added in block order).
-  void half_kick(double kick_dt) {
+  // With `gather` (several threads), each grain first sums its loads: those where it is second,
+  // then those where it is first, each in list order -- the order pair_pass<true> adds them
+  // in.  With kick_dt, the second half kick and the kinetic stress at the kicked velocities
+  // follow in the same pass, over fixed blocks of grains (partial sums added in block order).
+  void gather_and_kick(bool gather, double kick_dt) {
+    const bool kick = kick_dt != 0.0;
+    if (!gather && !kick) return;
     const index_t n = size();
     const index_t n_gblocks = (n + kGrainBlock - 1) / kGrainBlock;
-    std::vector<std::array<double, 6>> kinetic(n_gblocks);
+    std::vector<std::array<double, 6>> kinetic(kick ? n_gblocks : 0);
 #pragma omp parallel for schedule(static)
     for (index_t bk = 0; bk < n_gblocks; ++bk) {
       std::array<double, 6> acc{};
       for (index_t i = bk * kGrainBlock; i < std::min(n, (bk + 1) * kGrainBlock); ++i) {
-        v[i] += (0.5 * kick_dt / mass[i]) * force[i];
-        w[i] += (0.5 * kick_dt / inertia[i]) * torque[i];
-        add_kinetic(acc, i);
+        if (gather) {
+          Vec3 f = Vec3::Zero(), tq = Vec3::Zero();
+          for (index_t q = list.second_offset[i]; q < list.second_offset[i + 1]; ++q) {
+            f += second_load[q].force;
+            tq += second_load[q].torque;
+          }
+          for (index_t p = list.first_offset[i]; p < list.first_offset[i + 1]; ++p) {
+            f -= first_load[p].force;
+            tq += first_load[p].torque;
+          }
+          force[i] = f;
+          torque[i] = tq;
+        }
+        if (kick) {
+          v[i] += (0.5 * kick_dt / mass[i]) * force[i];
+          w[i] += (0.5 * kick_dt / inertia[i]) * torque[i];
+          add_kinetic(acc, i);
+        }
       }
-      kinetic[bk] = acc;
+      if (kick) kinetic[bk] = acc;
     }
-    set_kinetic_stress(kinetic);
+    if (kick) set_kinetic_stress(kinetic);
   }
 
  public:
@@ -330,14 +347,8 @@ class System {
   bool run(index_t n_steps, double dt) {
     const index_t n = size();
     for (index_t step = 0; step < n_steps; ++step) {
-      bool finite = true;
-#pragma omp parallel for schedule(static) reduction(&& : finite)
-      for (index_t i = 0; i < n; ++i) {
-        v[i] += (0.5 * dt / mass[i]) * force[i];
-        w[i] += (0.5 * dt / inertia[i]) * torque[i];
-        finite = finite && v[i].allFinite() && w[i].allFinite();
-      }
-      if (!finite) return false;
+      // The cell's rate depends only on the last stress, not on this step's kick: set it first,
+      // then kick and drift each grain in one pass.
       advance_cell_rate(dt);
       Vec3 new_length = cell.length + dt * cell.rate;
       for (int a = 0; a < 3; ++a)
@@ -346,12 +357,17 @@ class System {
       const Vec3 mid_length = 0.5 * (cell.length + new_length);
       const bool have_list = list.reference.size() == s.size();
       double d2max = have_list ? 0.0 : kInf;
-#pragma omp parallel for schedule(static) reduction(max : d2max)
+      bool finite = true;
+#pragma omp parallel for schedule(static) reduction(max : d2max) reduction(&& : finite)
       for (index_t i = 0; i < n; ++i) {
+        v[i] += (0.5 * dt / mass[i]) * force[i];
+        w[i] += (0.5 * dt / inertia[i]) * torque[i];
+        finite = finite && v[i].allFinite() && w[i].allFinite();
         const Vec3 moved = s[i] + dt * v[i].cwiseQuotient(mid_length);
         s[i] = Vec3(PeriodicCell::wrap(moved(0)), PeriodicCell::wrap(moved(1)), PeriodicCell::wrap(moved(2)));
         if (have_list) d2max = std::max(d2max, list.max_displacement2(s[i], i, new_length));
       }
+      if (!finite) return false;  // the caller discards the state
       cell.length = new_length;
       for (int a = 0; a < 3; ++a)  // Ldot/L = -eps_dot exactly at the new length
         if (control.mode[a] == AxisControl::strain_rate) cell.rate(a) = -control.strain_rate(a) * cell.length(a);
