@@ -69,11 +69,13 @@ class System {
   double time = 0.0;
   index_t steps = 0;
 
-  // Per pair, what the last evaluation gave, for output: the force on j (where `touching`), the
-  // total normal force and the sliding flag.
-  std::vector<Vec3> pair_force;
+  // Per pair, what the last evaluation gave, for output: the force on j (contact_force, where
+  // `touching`), the total normal force and the sliding flag.
   std::vector<double> pair_normal_force;
   std::vector<char> touching, sliding;
+  Vec3 contact_force(index_t p) const {
+    return loads_in_rows ? grain_load[load_slot_second[p]].force : pair_force[p];
+  }
 
   index_t size() const { return static_cast<index_t>(s.size()); }
 
@@ -101,8 +103,21 @@ class System {
     pair_normal_force.assign(n_pairs, 0.0);
     touching.assign(n_pairs, 0);
     sliding.assign(n_pairs, 0);
-    first_load.assign(n_pairs, GrainLoad{});
-    second_load.assign(n_pairs, GrainLoad{});
+    // Grain g's row of loads: its pairs as second (list order), then as first (list order).
+    const index_t n = size();
+    load_offset.assign(n + 1, 0);
+    for (index_t g = 0; g < n; ++g)
+      load_offset[g + 1] = load_offset[g] + (list.second_offset[g + 1] - list.second_offset[g]) +
+                           (list.first_offset[g + 1] - list.first_offset[g]);
+    load_slot_first.resize(n_pairs);
+    load_slot_second.resize(n_pairs);
+#pragma omp parallel for schedule(static)
+    for (index_t p = 0; p < n_pairs; ++p) {
+      const index_t i = list.first[p], j = list.second[p];
+      load_slot_first[p] = load_offset[i] + (list.second_offset[i + 1] - list.second_offset[i]) + (p - list.first_offset[i]);
+      load_slot_second[p] = load_offset[j] + (list.second_position[p] - list.second_offset[j]);
+    }
+    grain_load.assign(2 * n_pairs, GrainLoad{});
     load_written.assign(n_pairs, 0);
   }
 
@@ -121,12 +136,13 @@ class System {
     // One thread: each pair adds its force to its two grains as it goes (no pair buffer to
     // write and read back).  Several: pairs store their loads and grains gather them.  Both
     // add a grain's pairs in the same order, so the two paths agree bit for bit.
-    if (max_threads() == 1) {
-      pair_pass<true>(dt, want_voigt, all_measures);
-    } else {
+    loads_in_rows = max_threads() > 1;
+    if (loads_in_rows) {
       pair_pass<false>(dt, want_voigt, all_measures);
+    } else {
+      pair_pass<true>(dt, want_voigt, all_measures);
     }
-    gather_and_kick(max_threads() > 1, kick_dt);
+    gather_and_kick(loads_in_rows, kick_dt);
   }
 
   // sum m v' v'^T / V over fixed blocks of grains, added in block order.
@@ -136,15 +152,19 @@ class System {
   static constexpr index_t kPairBlock = 256;
 
  private:
-  // Several threads: what each pair adds to its first grain, stored at the pair's index, and to
-  // its second grain, stored at its place in that grain's CSR row (list.second_position), so
-  // that each grain reads its loads contiguously.  A pair out of contact holds zeros there
-  // (load_written says which slots hold a contact's load), which add exactly nothing: the
-  // grain sums start at +0 and so are never -0.
+  // Several threads: what each pair adds to each of its grains, stored in that grain's row of
+  // `grain_load` (its pairs as second, then as first, each in list order), so that a grain
+  // reads its loads contiguously in the order pair_pass<true> adds them.  The first grain's
+  // force is stored negated (x + (-F) is x - F exactly).  A pair out of contact holds zeros
+  // (load_written says which pairs hold a contact's load), which add exactly nothing: the grain
+  // sums start at +0 and so are never -0.
   struct GrainLoad {
     Vec3 force = Vec3::Zero(), torque = Vec3::Zero();
   };
-  std::vector<GrainLoad> first_load, second_load;
+  std::vector<GrainLoad> grain_load;
+  std::vector<Vec3> pair_force;   // one thread: the force on j
+  bool loads_in_rows = false;     // the last evaluation filled grain_load, not pair_force
+  std::vector<index_t> load_offset, load_slot_first, load_slot_second;
   std::vector<char> load_written;
 
   // The contact loop.  kScatter (one thread only): forces and torques go straight into the
@@ -176,8 +196,8 @@ class System {
           touching[p] = 0;
           if constexpr (!kScatter) {
             if (load_written[p]) {
-              first_load[p] = GrainLoad{};
-              second_load[list.second_position[p]] = GrainLoad{};
+              grain_load[load_slot_first[p]] = GrainLoad{};
+              grain_load[load_slot_second[p]] = GrainLoad{};
               load_written[p] = 0;
             }
           }
@@ -199,15 +219,15 @@ class System {
         pair_normal_force[p] = f.normal_force;
         touching[p] = 1;
         sliding[p] = f.sliding;
-        pair_force[p] = f.force;
         if constexpr (kScatter) {
+          pair_force[p] = f.force;
           force[i] -= f.force;
           force[j] += f.force;
           torque[i] += f.torque_i;
           torque[j] += f.torque_j;
         } else {
-          first_load[p] = GrainLoad{f.force, f.torque_i};
-          second_load[list.second_position[p]] = GrainLoad{f.force, f.torque_j};
+          grain_load[load_slot_first[p]] = GrainLoad{-f.force, f.torque_i};
+          grain_load[load_slot_second[p]] = GrainLoad{f.force, f.torque_j};
           load_written[p] = 1;
         }
         acc.contact_stress.noalias() += f.force * r.transpose();
@@ -242,9 +262,7 @@ class System {
     measures = total;
   }
 
-  // With `gather` (several threads), each grain first sums its loads: those where it is second,
-  // then those where it is first, each in list order -- the order pair_pass<true> adds them
-  // in.  With kick_dt, the second half kick and the kinetic stress at the kicked velocities
+  // With `gather` (several threads), each grain first sums its row of loads.  With kick_dt, the second half kick and the kinetic stress at the kicked velocities
   // follow in the same pass, over fixed blocks of grains (partial sums added in block order).
   void gather_and_kick(bool gather, double kick_dt) {
     const bool kick = kick_dt != 0.0;
@@ -258,13 +276,9 @@ class System {
       for (index_t i = bk * kGrainBlock; i < std::min(n, (bk + 1) * kGrainBlock); ++i) {
         if (gather) {
           Vec3 f = Vec3::Zero(), tq = Vec3::Zero();
-          for (index_t q = list.second_offset[i]; q < list.second_offset[i + 1]; ++q) {
-            f += second_load[q].force;
-            tq += second_load[q].torque;
-          }
-          for (index_t p = list.first_offset[i]; p < list.first_offset[i + 1]; ++p) {
-            f -= first_load[p].force;
-            tq += first_load[p].torque;
+          for (index_t k = load_offset[i]; k < load_offset[i + 1]; ++k) {
+            f += grain_load[k].force;
+            tq += grain_load[k].torque;
           }
           force[i] = f;
           torque[i] = tq;
