@@ -71,8 +71,11 @@ def test_moving_the_cell_origin_changes_nothing(rng):
 
 
 def run_state(sim):
+    # one thread adds pair forces straight to the grains, several gather them from per-grain
+    # rows: the contact forces reported come from either store
+    contacts = sim.contacts()
     return [sim.positions, sim.velocities, sim.spins, sim.forces, sim.torques, sim.cell, sim.stress(),
-            sim.contacts()["tangential_force"]]
+            contacts["tangential_force"], contacts["force"], contacts["normal_force"]]
 
 
 def test_results_do_not_depend_on_the_thread_count(rng):
