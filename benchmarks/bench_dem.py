@@ -9,6 +9,7 @@ same saved state, the contacts' tangential history cleared in every code (LAMMPS
 cannot carry it).  Prints one JSON line per measurement and a summary line with the ratios:
 
     particle_steps_per_s, ns_per_contact_step, speedup_vs_lammps_1thread, speedup_2_threads
+    (from the medians; *_best_of from the fastest run of each)
 
 and the projected wall time of the thesis's oedometric loading of N = 4000 at I = 1e-5 from
 10 kPa to 31.6 MPa (from the measured throughput and our time-step rule).
@@ -72,7 +73,8 @@ def summarize(code, n, steps, threads, runs):
     loop = statistics.median(r["loop_time_s"] for r in runs)
     contacts = statistics.mean(0.5 * (r["contacts_start"] + r["contacts_end"]) for r in runs)
     rec = {"bench": "dem_throughput", "code": code, "n": n, "steps": steps, "threads": threads,
-           "loop_time_s": loop, "loop_times_s": [r["loop_time_s"] for r in runs],
+           "loop_time_s": loop, "loop_time_min_s": min(r["loop_time_s"] for r in runs),
+           "loop_times_s": [r["loop_time_s"] for r in runs],
            "particle_steps_per_s": n * steps / loop, "ns_per_contact_step": loop / steps / contacts * 1e9,
            "mean_contacts": contacts}
     emit(rec)
@@ -158,10 +160,16 @@ def main(argv=None):
                    "grainlab_particle_steps_per_s": {th: recs[("grainlab", th)]["particle_steps_per_s"] for th in thread_counts}}
         if len(thread_counts) > 1:
             summary["speedup_2_threads"] = recs[("grainlab", thread_counts[-1])]["particle_steps_per_s"] / g1
+            # best of the runs too: on a shared host a run that lost a core to another guest
+            # (steal time) drags the 2-thread median far more than the 1-thread one
+            summary["speedup_2_threads_best_of"] = (recs[("grainlab", thread_counts[0])]["loop_time_min_s"]
+                                                    / recs[("grainlab", thread_counts[-1])]["loop_time_min_s"])
         if ("lammps", 1) in recs:
             lm = recs[("lammps", 1)]["particle_steps_per_s"]
             summary["lammps_particle_steps_per_s"] = lm
             summary["speedup_vs_lammps_1thread"] = g1 / lm
+            summary["speedup_vs_lammps_1thread_best_of"] = (recs[("lammps", 1)]["loop_time_min_s"]
+                                                            / recs[("grainlab", thread_counts[0])]["loop_time_min_s"])
         if yade is not None:
             summary["yade_particle_steps_per_s"] = {th: recs[("yade", th)]["particle_steps_per_s"] for th in thread_counts}
             summary["speedup_vs_yade_1thread"] = g1 / recs[("yade", thread_counts[0])]["particle_steps_per_s"]
