@@ -42,7 +42,7 @@ sys.path.insert(0, str(HERE))
 
 import grainlab  # noqa: E402
 import grainlab.dem as dem  # noqa: E402
-from common import emit  # noqa: E402
+from common import emit, host_steal_seconds  # noqa: E402
 from dem_packings import CACHE, dense_packing  # noqa: E402
 
 ZETA = 0.5
@@ -143,6 +143,7 @@ def main(argv=None):
                       E=material.E, nu=material.nu, mu=MU, dt=sim.dt, skin=sim.skin, steps=args.steps)
         velocities = np.hstack([sim.velocities, sim.spins])
         runs = {}
+        steal0 = host_steal_seconds()
         for r in range(args.repeat):
             for th in (thread_counts if r % 2 == 0 else thread_counts[::-1]):
                 runs.setdefault(("grainlab", th), []).append(grainlab_run(state, args.steps, th))
@@ -153,11 +154,14 @@ def main(argv=None):
                 for th in thread_counts:
                     runs.setdefault(("yade", th), []).append(
                         yade.dense_packing_throughput(**common, threads=th, velocities=sim.velocities))
+        steal1 = host_steal_seconds()
         recs = {key: summarize(key[0], n, args.steps, key[1], rs) for key, rs in runs.items()}
         g1 = recs[("grainlab", thread_counts[0])]["particle_steps_per_s"]
         summary = {"bench": "dem_summary", "n": n, "dt": sim.dt, "skin": sim.skin,
                    "phi": sim.solid_fraction(), "z": sim.coordination_number(),
-                   "grainlab_particle_steps_per_s": {th: recs[("grainlab", th)]["particle_steps_per_s"] for th in thread_counts}}
+                   "grainlab_particle_steps_per_s": {th: recs[("grainlab", th)]["particle_steps_per_s"] for th in thread_counts},
+                   # CPU time lost to other guests of the host during the timed runs (None off Linux)
+                   "host_steal_s": None if steal0 is None else steal1 - steal0}
         if len(thread_counts) > 1:
             summary["speedup_2_threads"] = recs[("grainlab", thread_counts[-1])]["particle_steps_per_s"] / g1
             # best of the runs too: on a shared host a run that lost a core to another guest

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import statistics
 import time
 
@@ -83,6 +84,20 @@ def voxel_segments(volume, geometry) -> int:
 
     crossings = np.abs(index(t1) - index(t0)).sum(axis=1)
     return int(hit.sum() + crossings.sum())
+
+
+def host_steal_seconds() -> float | None:
+    """CPU time the hypervisor gave to other guests so far (all cores, /proc/stat), or None.
+
+    On a shared virtual machine the difference over a benchmark says whether its cores were
+    really ours: a 2-thread run that lost one core for a while is slow for that reason alone.
+    """
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")   # cpu user nice system idle iowait irq softirq steal
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def emit(record: dict) -> None:
