@@ -30,7 +30,6 @@ struct NeighbourList {
   std::vector<index_t> first_offset;            // pairs with first == i: [first_offset[i], first_offset[i+1])
   std::vector<index_t> second_offset;           // CSR of pairs with second == i ...
   std::vector<index_t> second_pairs;            // ... as pair indices in increasing order
-  std::vector<index_t> second_position;         // inverse: pair p sits at second_pairs[second_position[p]]
   std::vector<Vec3> reference;                  // s at build time
   Vec3 reference_length = Vec3::Ones();         // L at build time
   double skin = 0.0;
@@ -164,11 +163,7 @@ struct NeighbourList {
     }
     second_pairs.resize(n_pairs);
     std::vector<index_t> fill(second_offset.begin(), second_offset.end() - 1);
-    second_position.resize(n_pairs);
-    for (index_t p = 0; p < n_pairs; ++p) {
-      second_position[p] = fill[second[p]]++;
-      second_pairs[second_position[p]] = p;
-    }
+    for (index_t p = 0; p < n_pairs; ++p) second_pairs[fill[second[p]]++] = p;
   }
 };
 

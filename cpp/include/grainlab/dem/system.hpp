@@ -9,7 +9,7 @@
 // Determinism (results independent of the thread count, bit for bit):
 //  * each grain adds its pairs' forces in one fixed order (the pairs where it is second, then
 //    those where it is first, each in list order): on one thread straight from the contact
-//    loop, on several by gathering from per-pair slots -- no atomics, the same sums;
+//    loop, on several from a per-grain row of loads (GrainLoad); no atomics, the same sums;
 //  * sums over pairs (stress, energy, stiffness) are taken per fixed block of pairs and the
 //    blocks added in order, so the partition does not depend on the team size.
 #pragma once
@@ -112,10 +112,10 @@ class System {
     load_slot_first.resize(n_pairs);
     load_slot_second.resize(n_pairs);
 #pragma omp parallel for schedule(static)
-    for (index_t p = 0; p < n_pairs; ++p) {
-      const index_t i = list.first[p], j = list.second[p];
-      load_slot_first[p] = load_offset[i] + (list.second_offset[i + 1] - list.second_offset[i]) + (p - list.first_offset[i]);
-      load_slot_second[p] = load_offset[j] + (list.second_position[p] - list.second_offset[j]);
+    for (index_t g = 0; g < n; ++g) {
+      index_t k = load_offset[g];
+      for (index_t q = list.second_offset[g]; q < list.second_offset[g + 1]; ++q) load_slot_second[list.second_pairs[q]] = k++;
+      for (index_t p = list.first_offset[g]; p < list.first_offset[g + 1]; ++p) load_slot_first[p] = k++;
     }
     grain_load.assign(2 * n_pairs, GrainLoad{});
     load_written.assign(n_pairs, 0);
@@ -132,7 +132,6 @@ class System {
     bool stress_control = false;
     for (int a = 0; a < 3; ++a) stress_control |= control.mode[a] == AxisControl::stress;
     const bool want_voigt = all_measures || stress_control;
-    if (static_cast<index_t>(touching.size()) != list.size()) list_changed();
     // One thread: each pair adds its force to its two grains as it goes (no pair buffer to
     // write and read back).  Several: pairs store their loads and grains gather them.  Both
     // add a grain's pairs in the same order, so the two paths agree bit for bit.
@@ -170,7 +169,7 @@ class System {
   // The contact loop.  kScatter (one thread only): forces and torques go straight into the
   // grains in pair order.  For grain i that order is: the pairs where i is second (their first
   // grain is smaller, so they come earlier in the list), then the pairs where i is first --
-  // exactly the order gather_loads() uses.
+  // exactly the order of i's row of loads, which gather_and_kick() sums.
   template <bool kScatter>
   void pair_pass(double dt, bool want_voigt, bool all_measures) {
     const index_t n_pairs = list.size();
@@ -262,8 +261,9 @@ class System {
     measures = total;
   }
 
-  // With `gather` (several threads), each grain first sums its row of loads.  With kick_dt, the second half kick and the kinetic stress at the kicked velocities
-  // follow in the same pass, over fixed blocks of grains (partial sums added in block order).
+  // With `gather` (several threads), each grain first sums its row of loads.  With kick_dt,
+  // the second half kick and the kinetic stress at the kicked velocities follow in the same
+  // pass, over fixed blocks of grains (partial sums added in block order).
   void gather_and_kick(bool gather, double kick_dt) {
     const bool kick = kick_dt != 0.0;
     if (!gather && !kick) return;
