@@ -240,3 +240,36 @@ def test_secant_is_the_smoothed_derivative_where_the_analytic_one_spikes():
     expected = np.zeros_like(p)
     expected[1:-1] = (p[:-2] - p[2:]) / 2
     np.testing.assert_allclose(secant, expected, rtol=0, atol=1e-12)
+
+
+def test_joseph_projection_is_continuous_where_the_sampling_axis_changes(rng):
+    """A cone beam at 45 degrees and two sharp-edged grains rotating about the stage axis e_y by
+    w in [-3, 3] degrees: in the grain frame the rays' azimuths sweep through the diagonal, where
+    the classic Joseph method switches its sampling axis; for rays with a vertical component its
+    projection then jumps (by ~0.16 here, whatever the step in w).  The blended sweep
+    (ray_walk.hpp, walk_joseph) is Lipschitz: the largest change of any pixel between successive
+    w drops with the step (8x finer steps: ~8x smaller changes; a jump would keep it constant).
+    The analytic Jacobian at rays inside the blending band matches central differences to the
+    tolerance of test_jacobian_matches_finite_differences."""
+    att, lab = blob_sample(rng, n=2, radius=4.5)
+    att = (lab > 0) * (1.0 + 0.5 * (lab == 2))
+    gs = GrainSet.from_labels(att, lab, voxel_size=1.0)
+    geo = ConeBeam3D(60.0, 120.0, 1.5, (40, 44), [45.0])
+
+    def largest_change(n):
+        q = np.zeros((n + 1, gs.n_grains, 6))
+        q[:, :, 4] = np.deg2rad(np.linspace(-3.0, 3.0, n + 1))[:, None]
+        p = np.stack([gs.project(geo, qi, method="joseph") for qi in q])
+        return np.abs(np.diff(p, axis=0)).max()
+
+    coarse, fine = largest_change(100), largest_change(800)
+    assert coarse > 0
+    assert fine < 0.25 * coarse          # Lipschitz: ~1/8; a jump: ~1
+    q = np.zeros((gs.n_grains, 6))
+    q[:, :3] = rng.uniform(-0.3, 0.3, size=(gs.n_grains, 3))
+    q[:, 3:] = np.deg2rad(rng.uniform(-2.5, 2.5, size=(gs.n_grains, 3)))
+    jac = gs.jacobian(geo, q, method="joseph")
+    for _ in range(3):
+        dq = rng.normal(size=q.shape)
+        fd = fd_directional(gs, geo, q, dq, 1e-7, method="joseph")
+        assert np.linalg.norm(jac @ dq.ravel() - fd) <= 1e-6 * np.linalg.norm(fd)

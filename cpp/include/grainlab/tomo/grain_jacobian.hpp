@@ -66,6 +66,8 @@ struct JosephJacobianPolicy {
   double values = 0.0;               // sum_k f_k
   Vec<D> grad = Vec<D>::Zero();      // G
   Vec<D> t_grad = Vec<D>::Zero();    // T
+  std::array<double, 2> bulk_grad{};   // G and T of the interior samples (bilinear), per minor
+  std::array<double, 2> bulk_t_grad{}; // axis in voxel units
 
   void sample(double t, const JosephSample<D>& s) {
     double v = 0.0;
@@ -79,12 +81,51 @@ struct JosephJacobianPolicy {
     grad += gr;
     t_grad += t * gr;
   }
-  void finish(int m, double length, const Vec<D>& d) {
+  // An interior sample of a 3D sweep (all four corners in the grid), the bulk of the work:
+  // corners base, base + s0, base + s1, base + s0 + s1 at fractions (f0, f1) along the minor
+  // axes; the gradient of the bilinear interpolant is accumulated in voxel units (g0, g1) and
+  // turned into world units per axis in finish.
+  void bilinear(double t, index_t base, index_t s0, index_t s1, double f0, double f1) {
+    const double m00 = static_cast<double>(mu[base]), m10 = static_cast<double>(mu[base + s0]);
+    const double m01 = static_cast<double>(mu[base + s1]), m11 = static_cast<double>(mu[base + s0 + s1]);
+    const double lo = m00 + f0 * (m10 - m00), hi = m01 + f0 * (m11 - m01);
+    const double g0 = (m10 - m00) + f1 * ((m11 - m01) - (m10 - m00));
+    const double g1 = hi - lo;
+    values += lo + f1 * g1;
+    bulk_grad[0] += g0;
+    bulk_grad[1] += g1;
+    bulk_t_grad[0] += t * g0;
+    bulk_t_grad[1] += t * g1;
+  }
+  void finish(int m, double length, const Vec<D>& d, const Vec<D>& inv_h) {
+    if constexpr (D == 3) {
+      for (int c = 0, e = 0; c < D; ++c) {
+        if (c == m) continue;
+        grad(c) += bulk_grad[static_cast<std::size_t>(e)] * inv_h(c);
+        t_grad(c) += bulk_t_grad[static_cast<std::size_t>(e)] * inv_h(c);
+        ++e;
+      }
+    }
     sum = length * values;
     g_o = length * grad;
     g_o(m) = -length * d.dot(grad) / d(m);
     g_d = length * t_grad;
     g_d(m) = -sum / d(m) - length * d.dot(t_grad) / d(m);
+  }
+  // Rays near a diagonal (walk_joseph): P = sum_n w_n P_n over the sweeps along each competing
+  // axis, so g_o = sum_n w_n g_o,n and g_d = sum_n (w_n g_d,n + P_n dw_n/dd).  A sweep that
+  // missed the support left its part at zero, which is its value.
+  template <class Parts, class Weights>
+  void blend(const Parts& parts, const Weights& w) {
+    sum = 0.0;
+    g_o.setZero();
+    g_d.setZero();
+    for (std::size_t n = 0; n < w.count; ++n) {
+      const auto& p = parts[n];
+      sum += w.weight[n] * p.sum;
+      g_o += w.weight[n] * p.g_o;
+      g_d += w.weight[n] * p.g_d + p.sum * w.d_weight[n];
+    }
   }
 };
 
@@ -124,25 +165,35 @@ struct RayJacobian {
   Eigen::Matrix<double, kGrainDofs<D>, D> dd_dq;
 };
 
+// dOmega^T/dw_i of a grain's rotation: what ray_jacobian needs of w, computed once per grain.
 template <int D>
-RayJacobian<D> ray_jacobian(const GrainMotion<D>& m, const Vec<D>& w, const Ray<D>& lab) {
+struct RotationDerivatives {
+  std::array<Mat<D>, kGrainDofs<D> - D> d_omega_t;
+
+  static RotationDerivatives make(const Vec<D>& w) {
+    RotationDerivatives r;
+    if constexpr (D == 3) {
+      const auto dom = rodrigues_derivatives(w);
+      for (int i = 0; i < 3; ++i) r.d_omega_t[static_cast<std::size_t>(i)] = dom[static_cast<std::size_t>(i)].transpose();
+    } else {
+      const double c = std::cos(w(0)), s = std::sin(w(0));
+      r.d_omega_t[0] << -s, -c, c, -s;  // (d/dw [[c, s], [-s, c]])^T, rotation_about_y
+    }
+    return r;
+  }
+};
+
+template <int D>
+RayJacobian<D> ray_jacobian(const GrainMotion<D>& m, const RotationDerivatives<D>& rot, const Ray<D>& lab) {
   RayJacobian<D> r;
   const Vec<D> v = lab.origin - m.u - m.x0;
-  // d o' / d u = -Omega^T  ->  rows u_c of do_dq are -(Omega^T)^T_c = -Omega row... stored transposed
-  r.do_dq.template topRows<D>() = -m.omega;  // (dP/du = -Omega g_o)
+  // o' = Omega^T (o - u - x0) + x0: do'/du = -Omega^T, so dP/du = -Omega g_o (rows of do_dq)
+  r.do_dq.template topRows<D>() = -m.omega;
   r.dd_dq.template topRows<D>().setZero();
-  if constexpr (D == 3) {
-    const auto dom = rodrigues_derivatives(w);
-    for (int i = 0; i < 3; ++i) {
-      r.do_dq.row(3 + i) = (dom[i].transpose() * v).transpose();   // (dOmega_i^T v) . g_o
-      r.dd_dq.row(3 + i) = (dom[i].transpose() * lab.dir).transpose();
-    }
-  } else {
-    const double c = std::cos(w(0)), s = std::sin(w(0));
-    Mat<2> dom;
-    dom << -s, c, -c, -s;
-    r.do_dq.row(2) = (dom.transpose() * v).transpose();
-    r.dd_dq.row(2) = (dom.transpose() * lab.dir).transpose();
+  for (int i = 0; i < kGrainDofs<D> - D; ++i) {
+    const Mat<D>& dt = rot.d_omega_t[static_cast<std::size_t>(i)];
+    r.do_dq.row(D + i) = (dt * v).transpose();         // (dOmega_i^T v) . g_o
+    r.dd_dq.row(D + i) = (dt * lab.dir).transpose();   // (dOmega_i^T d) . g_d
   }
   return r;
 }
@@ -236,6 +287,7 @@ void grain_jacobian(const GrainSetView<D, T>& gs, const double* q, const Detecto
     } else {
       w << q[g * nd + 2], 0.0;
     }
+    const RotationDerivatives<D> rot = RotationDerivatives<D>::make(w);
     double* out = values.data() + offsets[g];
     std::array<GrainMotion<D>, 2 * nd> moved;
     std::array<double, nd> h{};
@@ -276,7 +328,7 @@ void grain_jacobian(const GrainSetView<D, T>& gs, const double* q, const Detecto
             // dP/do' and dP/dd' from the model's own walk and gradient policy
             const auto add = [&](auto walk, auto policy) {
               if (!walk(ref, grid, policy)) return;
-              const RayJacobian<D> rj = ray_jacobian<D>(m, w, lab);
+              const RayJacobian<D> rj = ray_jacobian<D>(m, rot, lab);
               const double weight = ps ? std::exp(-(ps[s] - p_min)) / norm : 1.0;
               dp += weight * (rj.do_dq * policy.g_o + rj.dd_dq * policy.g_d);
             };

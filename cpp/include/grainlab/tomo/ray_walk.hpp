@@ -338,17 +338,17 @@ struct JosephSample {
   std::array<Vec<D>, kCorners> d_weight;
 };
 
-// Returns whether the ray met the interpolant's support (the grid box widened by half a voxel,
-// where the interpolated value of the outer voxels falls to zero).
+// One Joseph sweep along the sample axis m (planes of voxel centres normal to m), each sample's
+// length multiplied by `scale` (the axis weight of walk_joseph; gradient policies get 1 and are
+// combined there).  Returns whether the ray met the interpolant's support (the grid box widened
+// by half a voxel, where the interpolated value of the outer voxels falls to zero).
 // Gradient policies (kGradient = true) receive sample(t, JosephSample) per plane and then
-// finish(major_axis, plane_length, dir); the others policy(voxel, length) per corner.
+// finish(sample_axis, plane_length, dir, inv_h); the others policy(voxel, length) per corner.
+// In 3D the interior planes of a gradient sweep call bilinear(t, base, s0, s1, f0, f1) instead.
 template <int D, class Policy>
-inline bool walk_joseph(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy) {
+inline bool walk_joseph_along(const Ray<D>& ray, const VoxelGrid<D>& g, int m, double scale, Policy& policy) {
   constexpr int kMinor = D - 1;
   constexpr int kCorners = JosephSample<D>::kCorners;
-  int m = 0;
-  for (int c = 1; c < D; ++c)
-    if (std::abs(ray.dir(c)) > std::abs(ray.dir(m))) m = c;
   const double dm = ray.dir(m);
   if (dm == 0.0) return false;
   double t0 = ray.t_lo, t1 = ray.t_hi;
@@ -360,7 +360,7 @@ inline bool walk_joseph(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy
   if (ka > kb) std::swap(ka, kb);
   const index_t k_lo = std::max<index_t>(0, static_cast<index_t>(std::ceil(ka)));
   const index_t k_hi = std::min<index_t>(g.n[m] - 1, static_cast<index_t>(std::floor(kb)));
-  const double length = g.h(m) / std::abs(dm);
+  const double length = scale * g.h(m) / std::abs(dm);
   // plane k: t_k = t_first + k dt, and minor coordinate e in voxel units u_e(k) = a_e + b_e k
   const double dt = g.h(m) / dm;
   const double t_first = (centre0(m) - ray.origin(m)) / dm;
@@ -477,6 +477,21 @@ inline bool walk_joseph(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy
     }
     in_lo = in_hi + 1;  // done
   }
+  if constexpr (D == 3 && Policy::kGradient) {
+    // the same for gradient policies: the policy reads the four corners and accumulates the
+    // value and gradient of the bilinear interpolant (JosephJacobianPolicy::bilinear)
+    const index_t s0 = stride[0], s1 = stride[1], sm = g.stride[m];
+    const index_t n0 = n_minor[0] - 2, n1 = n_minor[1] - 2;
+    for (index_t k = in_lo; k <= in_hi; ++k) {
+      const double kd = static_cast<double>(k);
+      const double u0 = ua[0] + ub[0] * kd, u1 = ua[1] + ub[1] * kd;
+      const index_t i0 = std::min(std::max(static_cast<index_t>(u0), index_t{0}), n0);
+      const index_t i1 = std::min(std::max(static_cast<index_t>(u1), index_t{0}), n1);
+      policy.bilinear(t_first + dt * kd, k * sm + i0 * s0 + i1 * s1, s0, s1, u0 - static_cast<double>(i0),
+                      u1 - static_cast<double>(i1));
+    }
+    in_lo = in_hi + 1;  // done
+  }
   for (index_t k = in_lo; k <= in_hi; ++k) {
     std::array<double, kMinor> f;
     index_t base = k * g.stride[m];
@@ -489,8 +504,84 @@ inline bool walk_joseph(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy
     emit(t_first + dt * static_cast<double>(k), base, f, all_valid);
   }
   for (index_t k = std::max(in_hi + 1, in_lo); k <= k_hi; ++k) checked(k);
-  if constexpr (Policy::kGradient) policy.finish(m, length, ray.dir);
+  if constexpr (Policy::kGradient) policy.finish(m, length, ray.dir, g.inv_h);
   return true;
+}
+
+// Weights of the sample axes (see walk_joseph) and, for gradient policies, their derivatives
+// with respect to the ray direction.  Axis c gets s(x_c), x_c = (rho_c - rho0) / (1 - rho0),
+// rho_c = |d_c| / max |d|, with s the smoothstep 3x^2 - 2x^3 clamped to [0, 1], normalised
+// to sum 1.  s(1) = 1 for the largest component, s'(0) = s'(1) = 0: the weights are
+// continuously differentiable in d, also where the largest component changes.
+template <int D>
+struct JosephAxisWeights {
+  // Below this ratio to the largest component an axis takes no part: the axes blend for rays
+  // within ~3 degrees of a diagonal (tan 42 deg = 0.9).
+  static constexpr double kRho0 = 0.9;
+  std::size_t count = 0;             // axes with a non-zero weight, listed first
+  std::array<int, D> axis{};
+  std::array<double, D> weight{};
+  std::array<Vec<D>, D> d_weight{};  // d weight / d dir
+
+  static JosephAxisWeights make(const Vec<D>& d, bool with_derivatives) {
+    JosephAxisWeights out;
+    int big = 0;
+    for (int c = 1; c < D; ++c)
+      if (std::abs(d(c)) > std::abs(d(big))) big = c;
+    const double d_big = std::abs(d(big));
+    if (d_big == 0.0) return out;
+    std::array<double, D> raw{};
+    std::array<Vec<D>, D> d_raw{};
+    double total = 0.0;
+    Vec<D> d_total = Vec<D>::Zero();
+    for (int c = 0; c < D; ++c) {
+      const double x = (std::abs(d(c)) / d_big - kRho0) / (1.0 - kRho0);
+      if (!(x > 0.0)) continue;
+      const double xc = std::min(x, 1.0);
+      const std::size_t n = out.count++;
+      out.axis[n] = c;
+      raw[n] = xc * xc * (3.0 - 2.0 * xc);
+      d_raw[n].setZero();
+      if (with_derivatives && c != big && x < 1.0) {
+        // rho_c = |d_c| / |d_big|: d rho_c = sign(d_c) dd_c / |d_big| - |d_c| sign(d_big) dd_big / d_big^2
+        const double ds_dx = 6.0 * xc * (1.0 - xc) / (1.0 - kRho0);
+        d_raw[n](c) = ds_dx * std::copysign(1.0, d(c)) / d_big;
+        d_raw[n](big) = -ds_dx * std::abs(d(c)) * std::copysign(1.0, d(big)) / (d_big * d_big);
+      }
+      total += raw[n];
+      d_total += d_raw[n];
+    }
+    for (std::size_t n = 0; n < out.count; ++n) {
+      out.weight[n] = raw[n] / total;
+      if (with_derivatives) out.d_weight[n] = (d_raw[n] - out.weight[n] * d_total) / total;
+    }
+    return out;
+  }
+};
+
+// Joseph's model.  The classic method samples along the ray's major axis, which jumps where
+// two components of the direction swap size -- and with it the projection, by the difference of
+// the two interpolations: a grain rotating under a ray near a diagonal (every 45-degree view)
+// then has a discontinuous P(q), where Gauss-Newton stalls.  Here rays near a diagonal are
+// sampled along each competing axis and the sweeps averaged with the smooth weights of
+// JosephAxisWeights, so P is continuous (and C1 through the weights) in the ray's direction;
+// away from diagonals it is the classic sweep.  Gradient policies get one sweep per axis on
+// copies of themselves and combine them with policy.blend(parts, weights).
+template <int D, class Policy>
+inline bool walk_joseph(const Ray<D>& ray, const VoxelGrid<D>& g, Policy& policy) {
+  const auto w = JosephAxisWeights<D>::make(ray.dir, Policy::kGradient);
+  if (w.count == 0) return false;
+  if (w.count == 1) return walk_joseph_along<D>(ray, g, w.axis[0], 1.0, policy);
+  bool met = false;
+  if constexpr (Policy::kGradient) {
+    std::array<Policy, D> parts;
+    parts.fill(policy);
+    for (std::size_t n = 0; n < w.count; ++n) met = walk_joseph_along<D>(ray, g, w.axis[n], 1.0, parts[n]) || met;
+    if (met) policy.blend(parts, w);
+  } else {
+    for (std::size_t n = 0; n < w.count; ++n) met = walk_joseph_along<D>(ray, g, w.axis[n], w.weight[n], policy) || met;
+  }
+  return met;
 }
 
 // ---- Method selection --------------------------------------------------------------------
