@@ -160,14 +160,16 @@ def test_3d_joseph_model_near_parallel_cone_from_rest_with_the_analytic_jacobian
 
 
 def test_cg_and_direct_linear_solvers_agree(rng):
-    """Matrix-free PCG (tolerance 1e-10) and SuperLU on the assembled N take the same steps to
-    ~1e-10 relative, so the LM paths coincide and both end at the exact motion."""
+    """Matrix-free PCG solving every step to 1e-10 (no inexact-Newton forcing) and SuperLU on
+    the assembled N take the same steps to ~1e-10 relative, so the LM paths coincide and both
+    end at the exact motion; PCG with the default forcing ends there too."""
     att, lab = blob_sample(rng, n=4, radius=3.5)
     gs = GrainSet.from_labels(att, lab, voxel_size=1.0)
     geo = ConeBeam3D(45.0, 90.0, 1.0, (70, 70), [0.0, 45.0, 90.0, 135.0])
     q_true = small_motion(rng, gs.n_grains, 3) * 0.5
     p = 1.1 * gs.project(geo, q_true) + 0.05
-    out = {s: correlate(gs, geo, p, linear_solver=s) for s in ("cg", "direct")}
+    out = {s: correlate(gs, geo, p, linear_solver=s, cg_forcing=0.0) for s in ("cg", "direct")}
+    out["inexact"] = correlate(gs, geo, p)
     for res in out.values():
         assert res.converged, res.message
         np.testing.assert_allclose(res.q, q_true, rtol=0, atol=1e-8)

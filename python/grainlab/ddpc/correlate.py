@@ -181,6 +181,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
               jacobian: str = "secant", max_iterations: int = 100, step_tolerance: float = 1e-9,
               rotation_tolerance_deg: float = 1e-7, cost_tolerance: float = 1e-15, sigma: float | None = None,
               fd_step: float = 1e-4, subrays: int = 1, linear_solver: str = "cg", cg_tolerance: float = 1e-10,
+              cg_forcing: float = 0.01,
               scale_rotations: bool = True, fixed=None, method: str = "jacobs",
               progress: bool = False) -> CorrelationResult:
     """Measure the rigid motion of every grain from projections of the deformed state.
@@ -210,7 +211,12 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     subrays : the projection model's beam: 1 = lumped, n = n x n integrated sub-rays (3.42).
     linear_solver : ``"cg"`` (matrix-free block-preconditioned CG, the default) or ``"direct"``
         (assembled sparse N, SuperLU), see :mod:`grainlab.ddpc.normal_equations`.
-    cg_tolerance : relative residual at which CG stops.
+    cg_tolerance : relative residual at which CG stops near the solution; further out it stops
+        at min(cg_forcing, |g| / |g_0|) (inexact Gauss-Newton, g the gradient of F).
+        ``cg_forcing=0`` solves every step to ``cg_tolerance``.  Measured on 1 000 grains from
+        rest (Joseph, exact data): 10 LM iterations either way, CG iterations per step 8-23
+        instead of 33-45.  A cap of 0.1 halves them again but, on the noisy experiment from a
+        poor start, led the LM into a secondary minimum: the cap stays at 0.01.
     scale_rotations : solve for (u, w d) (Fig. 2.12, default) or for (u, w) unscaled.
     fixed : boolean mask (n_grains, n_dofs) of unknowns held at their q0 value -- e.g. the
         rotations in a first translation-only pass from a poor start, or the rotation of an
@@ -231,6 +237,8 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     if jacobian not in JACOBIANS:
         raise ValueError(f"jacobian must be one of {JACOBIANS}, got {jacobian!r}")
     method = check_method(method, grains.ndim, grains.voxel_size)
+    if not (np.isfinite(cg_forcing) and 0.0 <= cg_forcing < 1.0):
+        raise ValueError(f"cg_forcing must be in [0, 1), got {cg_forcing!r}")
     if linear_solver not in LINEAR_SOLVERS:
         raise ValueError(f"linear_solver must be one of {LINEAR_SOLVERS}, got {linear_solver!r}")
     q = grains._motion(q0).copy()
@@ -291,6 +299,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     it = 0
     jq = None
     ne = None
+    g_first = None
     timing = {"projection": 0.0, "jacobian": 0.0, "linear_solve": 0.0}
     # F at the round-off level of the projections: each pixel of the model (and of data stored
     # in the same precision) is rounded to ~eps |P|, so F cannot drop below ~eps^2 |P|^2
@@ -316,11 +325,19 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
             message = "the projections do not depend on any unknown (nothing observable)"
             break
 
+        # Inexact Gauss-Newton (Eisenstat & Walker): far from the solution the step need not be
+        # solved to 1e-10 -- the linear model itself is only good to O(step) there -- so CG stops
+        # at a relative residual eta_k = min(cg_forcing, |g_k| / |g_0|), tightening to cg_tolerance
+        # as the gradient vanishes; eta_k -> 0 keeps the local convergence superlinear.
+        g_norm = float(np.linalg.norm(ne.g[active]))
+        if g_first is None:
+            g_first = max(g_norm, 1e-300)
+        cg_tol = max(cg_tolerance, min(cg_forcing, g_norm / g_first))
         r2 = r * r
         held = np.zeros(n_g, dtype=bool)
         while True:
             t0 = time.perf_counter()
-            delta = ne.solve(lam, active, tolerance=cg_tolerance)
+            delta = ne.solve(lam, active, tolerance=cg_tol)
             r_pred, predicted = ne.linear_model(delta)
             timing["linear_solve"] += time.perf_counter() - t0
             trial = _trial(delta, predicted)
