@@ -5,10 +5,12 @@ i.e. ~20-26 vox diameter by default, with an internal attenuation gradient) on a
 own box (``GrainSet.from_volumes``), so 10 000 grains never need the whole volume.  Geometry:
 cone beam, magnification 2, 2-unit pixels (one voxel in the sample plane), detector wide enough
 for the whole rotated sample, 4 projections (0, 45, 90, 135 deg).  Motions: u in [-1, 1] vox,
-w in [-6, 6] deg per component, data from the model (exact zero of F), start at q = 0.  Beam:
-``--subrays 2`` (2 x 2 integrated sub-rays, (3.27)) by default -- the lumped beam's chord model
-is a staircase in sub-voxel motions on rays nearly parallel to voxel faces, which puts
-secondary minima in F within a few degrees of the solution.
+w in [-6, 6] deg per component, data from the model (exact zero of F), start at q = 0.  Model:
+Joseph's interpolating projection with its analytic Jacobian and a lumped beam by default
+(``--method joseph --jacobian analytic --subrays 1``), the configuration we recommend for dense
+packs; the thesis's chord model is ``--method jacobs --jacobian secant --subrays 2`` (its
+lumped beam is a staircase in sub-voxel motions on rays nearly parallel to voxel faces, which
+puts secondary minima in F within a few degrees of the solution; 2 x 2 sub-rays (3.27) smooth it).
 
 Prints JSON lines (common.emit):
 
@@ -18,7 +20,7 @@ Prints JSON lines (common.emit):
   the extra memory of the solve (peak RSS during correlate minus RSS before), error vs truth.
 * ``ddpc.scipy_*``: ``scipy.optimize.least_squares(method="trf")`` on the same residual from
   the same start, with finite differences on the Jacobian's sparsity (what SciPy alone offers)
-  and with our C++ one-voxel secant Jacobian, and the ratio to grainlab.
+  and with our C++ Jacobian as a sparse matrix, and the ratio to grainlab.
 
     python benchmarks/bench_ddpc.py --grains-per-side 6 --scipy          # 216 grains vs SciPy
     python benchmarks/bench_ddpc.py --grains-per-side 10 --threads 1,2   # 1000 grains
@@ -96,11 +98,11 @@ def main() -> None:
     ap.add_argument("--scipy", action="store_true", help="also run scipy.optimize.least_squares")
     ap.add_argument("--scipy-budget", type=float, default=1800.0, help="wall-clock seconds per SciPy run")
     ap.add_argument("--max-iterations", type=int, default=100)
-    ap.add_argument("--jacobian", default="secant", help="correlate's jacobian option")
-    ap.add_argument("--method", default="jacobs", choices=("jacobs", "joseph"),
-                    help="projection model of data and solver (default jacobs, the chord model)")
-    ap.add_argument("--subrays", type=int, default=2,
-                    help="beam model of data and solver: 1 lumped, n = n x n integrated sub-rays (default 2)")
+    ap.add_argument("--jacobian", default="analytic", help="correlate's jacobian option (default analytic)")
+    ap.add_argument("--method", default="joseph", choices=("jacobs", "joseph"),
+                    help="projection model of data and solver (default joseph; jacobs is the chord model)")
+    ap.add_argument("--subrays", type=int, default=1,
+                    help="beam model of data and solver: 1 lumped (default), n = n x n integrated sub-rays")
     args = ap.parse_args()
     all_threads = grainlab.get_num_threads()
     threads = [all_threads if t == "all" else int(t) for t in args.threads.split(",")]
@@ -198,9 +200,12 @@ def main() -> None:
               "speedup_grainlab": (track.t_match if track.t_match is not None else wall) / t_ours,
               "speedup_is_lower_bound": track.t_match is None})
 
-    run_scipy("ddpc.scipy_trf_fd_sparsity", jac_sparsity=gs.jacobian(geo, q0) != 0, max_nfev=2000)
-    run_scipy("ddpc.scipy_trf_secant_jac", max_nfev=500,
-              jac=lambda x: gs.jacobian(geo, x.reshape(q0.shape), subrays=sub, method=args.method, secant_step=1.0))
+    run_scipy("ddpc.scipy_trf_fd_sparsity", jac_sparsity=gs.jacobian(geo, q0, method=args.method) != 0, max_nfev=2000)
+    # SciPy with our C++ Jacobian as a sparse matrix: the analytic one when we use it, else the
+    # one-voxel secant (the chord model's analytic derivative spikes, see correlate)
+    step = None if args.jacobian == "analytic" else 1.0
+    run_scipy("ddpc.scipy_trf_our_jac", max_nfev=500,
+              jac=lambda x: gs.jacobian(geo, x.reshape(q0.shape), subrays=sub, method=args.method, secant_step=step))
 
 
 if __name__ == "__main__":

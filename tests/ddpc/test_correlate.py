@@ -294,3 +294,37 @@ def test_fixed_unknowns_stay_and_the_rest_converge():
     np.testing.assert_allclose(res.q[:, :3], q_true[:, :3], rtol=0, atol=1e-9)
     with pytest.raises(ValueError, match="fixed must be a boolean array"):
         correlate(gs, geo, p, fixed=np.zeros((2, 6), dtype=bool))
+
+
+def test_exact_covariance_blocks_are_those_of_the_dense_inverse(rng):
+    """covariance="exact": each grain's block of sigma^2 (A^T A)^-1 with A = [J, -P, -1] over
+    all fitted unknowns (gray levels included, a held unknown left out), against NumPy's dense
+    inverse of the same matrix; the block-diagonal default is sigma^2 (J_i^T J_i)^-1, which the
+    coupling through shared rays can only make smaller (in the Loewner order)."""
+    att, lab = blob_sample(rng, n=3, radius=3.5)
+    gs = GrainSet.from_labels(att, lab, voxel_size=1.0)
+    geo = ConeBeam3D(45.0, 90.0, 1.0, (70, 70), [0.0, 45.0, 90.0, 135.0])
+    p = 1.1 * gs.project(geo, small_motion(rng, gs.n_grains, 3) * 0.5, method="joseph") + 0.05
+    fixed = np.zeros((gs.n_grains, 6), dtype=bool)
+    fixed[1, 4] = True
+    sigma = 0.01
+    kw = dict(method="joseph", jacobian="analytic", sigma=sigma, fixed=fixed)
+    exact = correlate(gs, geo, p, covariance="exact", **kw)
+    block = correlate(gs, geo, p, **kw)
+    np.testing.assert_array_equal(exact.q, block.q)
+    j = gs.jacobian(geo, exact.q, method="joseph").toarray()
+    free = np.flatnonzero(~fixed.ravel())
+    a = np.hstack([j[:, free], -p.reshape(-1, 1), -np.ones((j.shape[0], 1))])
+    inv = np.zeros((gs.n_grains * 6, gs.n_grains * 6))
+    inv[np.ix_(free, free)] = sigma ** 2 * np.linalg.inv(a.T @ a)[:free.size, :free.size]
+    for i in range(gs.n_grains):
+        sl = slice(6 * i, 6 * i + 6)
+        # both from the same matrix, by Cholesky and by LU: agreement to the round-off of a
+        # condition number ~1e8 (rotations in radians against translations in voxels)
+        np.testing.assert_allclose(exact.covariance[i], inv[sl, sl], rtol=1e-6,
+                                   atol=1e-8 * np.abs(inv[sl, sl]).max())
+        if i != 1:
+            assert np.linalg.eigvalsh(exact.covariance[i] - block.covariance[i]).min() > -1e-10 * np.abs(
+                exact.covariance[i]).max()
+    with pytest.raises(ValueError, match="covariance"):
+        correlate(gs, geo, p, covariance="full")

@@ -34,7 +34,7 @@ from ..tomo.projector import check_method, check_projection_data, vector_geometr
 from .grains import GrainSet
 from .normal_equations import LINEAR_SOLVERS, NormalEquations
 
-__all__ = ["JACOBIANS", "STATUS", "CorrelationResult", "correlate"]
+__all__ = ["COVARIANCES", "JACOBIANS", "STATUS", "CorrelationResult", "correlate"]
 
 # Largest damping: a step then moves no unknown by more than ~1e-8 of its Gauss-Newton size.
 _LAMBDA_MAX = 1e16
@@ -58,8 +58,9 @@ class CorrelationResult:
     iterations : LM iterations; cost : F per accepted iterate (cost[0] at q0); damping: the
         Marquardt lambda with which each accepted step was taken.
     timing : seconds spent in the projections, Jacobians and linear solves.
-    covariance : (n_grains, d, d) predicted covariance sigma^2 M_i^-1 (3.10b); NaN blocks for
-        grains that are not observable.
+    covariance : (n_grains, d, d) predicted covariance of each grain's motion, sigma^2 M_i^-1
+        (3.10b) with the block-diagonal M_i of (3.13), or the exact diagonal blocks of
+        sigma^2 (A^T A)^-1 (``covariance="exact"``); NaN blocks for grains that are not observable.
     sigma : the noise level used for the covariance (given, or estimated as
         sqrt(F / (n_pixels - n_unknowns))).
     """
@@ -177,12 +178,60 @@ def _stall_or_floor(ne: NormalEquations, active, sigma: float | None, cg_toleran
     return "at the noise floor"
 
 
+#: Covariance options of :func:`correlate`.
+COVARIANCES = ("block-diagonal", "exact")
+# The exact blocks invert the dense Fisher matrix: up to 12 000 unknowns (2 000 grains, 1.1 GiB).
+_EXACT_COVARIANCE_MAX_UNKNOWNS = 12_000
+
+
+def _exact_covariance_blocks(jac, gray, grains_seen, scale, sigma: float, fixed=None) -> np.ndarray:
+    """Per-grain diagonal blocks of sigma^2 (A^T A)^-1 (3.10b) over the observable grains and the
+    gray levels, A = [J, E]: unlike the block-diagonal M_i^-1 of (3.13) they include the
+    information a grain shares with the grains its rays also cross (and with a, b).  Dense
+    Cholesky in the scaled variables (u, w d) for conditioning; NaN blocks (with a warning) if
+    the coupled system is singular.  Unknowns held by ``fixed`` were not fitted: their rows and
+    columns are 0."""
+    import warnings
+
+    from scipy import linalg as dense_linalg
+    from scipy import sparse
+
+    nd = jac.dofs
+    seen = np.asarray(grains_seen, dtype=np.int64)
+    out = np.full((seen.size, nd, nd), np.nan)
+    if seen.size == 0:
+        return out
+    cols = (seen[:, None] * nd + np.arange(nd)).ravel()
+    free = np.ones(cols.size, dtype=bool) if fixed is None else ~np.asarray(fixed).ravel()[cols]
+    s = scale[cols[free]]
+    a = jac.tocsc()[:, cols[free]] @ sparse.diags(s)
+    if gray is not None:
+        a = sparse.hstack([a, sparse.csc_matrix(gray)], format="csc")
+    n_mat = (a.T @ a).toarray()
+    try:
+        factor = dense_linalg.cho_factor(n_mat)
+    except np.linalg.LinAlgError:
+        warnings.warn("the coupled Fisher matrix is singular: no exact covariance blocks", RuntimeWarning,
+                      stacklevel=3)
+        return out
+    inv = dense_linalg.cho_solve(factor, np.eye(n_mat.shape[0]), overwrite_b=True)
+    position = np.full(cols.size, -1)                  # column of each grain unknown in n_mat
+    position[free] = np.arange(s.size)
+    for k in range(seen.size):
+        idx = position[k * nd:(k + 1) * nd]
+        sub = idx >= 0
+        block = np.zeros((nd, nd))
+        block[np.ix_(sub, sub)] = sigma ** 2 * inv[np.ix_(idx[sub], idx[sub])] * np.outer(s[idx[sub]], s[idx[sub]])
+        out[k] = block
+    return out
+
+
 def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_affine: bool = True,
               jacobian: str = "secant", max_iterations: int = 100, step_tolerance: float = 1e-9,
               rotation_tolerance_deg: float = 1e-7, cost_tolerance: float = 1e-15, sigma: float | None = None,
               fd_step: float = 1e-4, subrays: int = 1, linear_solver: str = "cg", cg_tolerance: float = 1e-10,
               cg_forcing: float = 0.01,
-              scale_rotations: bool = True, fixed=None, method: str = "jacobs",
+              scale_rotations: bool = True, fixed=None, method: str = "jacobs", covariance: str = "block-diagonal",
               progress: bool = False) -> CorrelationResult:
     """Measure the rigid motion of every grain from projections of the deformed state.
 
@@ -227,6 +276,11 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         in (the rotation axis of a near-parallel beam) is a staircase of sub-voxel steps, which
         caps the accuracy there (sec. 3.3); Joseph's is continuous with a bounded derivative,
         so its analytic Jacobian serves from the start.
+    covariance : ``"block-diagonal"`` (default): sigma^2 M_i^-1 with M_i = J_i^T J_i, the
+        thesis's approximation (3.13), cheap at any size; ``"exact"``: the diagonal blocks of
+        sigma^2 (A^T A)^-1 (3.10b) over all observable grains and the gray levels, which also
+        count the information grains share along common rays (in a dense pack the
+        block-diagonal one understates the spread; up to 2 000 grains, a dense inverse).
     progress : show a tqdm bar of the iterations.
     """
     t_start = time.perf_counter()
@@ -241,6 +295,11 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         raise ValueError(f"cg_forcing must be in [0, 1), got {cg_forcing!r}")
     if linear_solver not in LINEAR_SOLVERS:
         raise ValueError(f"linear_solver must be one of {LINEAR_SOLVERS}, got {linear_solver!r}")
+    if covariance not in COVARIANCES:
+        raise ValueError(f"covariance must be one of {COVARIANCES}, got {covariance!r}")
+    if covariance == "exact" and grains.n_grains * grains.n_dofs > _EXACT_COVARIANCE_MAX_UNKNOWNS:
+        raise ValueError(f"covariance='exact' inverts the dense Fisher matrix of {grains.n_grains * grains.n_dofs} "
+                         f"unknowns (limit {_EXACT_COVARIANCE_MAX_UNKNOWNS}); use 'block-diagonal'")
     q = grains._motion(q0).copy()
     nd = grains.n_dofs
     if fixed is not None:
@@ -448,6 +507,9 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         else:
             cov[i] = sig ** 2 * np.linalg.inv(m)
             status.append("converged" if message in _CONVERGED else "not converged")
+    if covariance == "exact":
+        seen = [i for i, st in enumerate(status) if st in ("converged", "not converged")]
+        cov[seen] = _exact_covariance_blocks(jq, gray, seen, _scales(grains), sig, fixed)
     return CorrelationResult(q=q, a=a, b=b, status=status, iterations=it, cost=cost, covariance=cov, sigma=sig,
                              fisher=fisher, message=message, seconds=time.perf_counter() - t_start,
                              timing=timing, damping=damping)
