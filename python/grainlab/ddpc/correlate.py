@@ -369,6 +369,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
             message = "cost at round-off level"
             break
         if jq is None:
+            ne = None       # drop the last iterate's Jacobian first: on 10^4 grains it is GiB
             t0 = time.perf_counter()
             jq = jac(q)
             timing["jacobian"] += time.perf_counter() - t0
