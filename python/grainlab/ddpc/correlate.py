@@ -480,6 +480,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         bar.close()
     if ne is not None:
         timing["cg_iterations_last_step"] = ne.cg_iterations
+    ne = None               # frees the last Jacobian unless jq still holds it (it is then the one at q)
 
     # Fisher blocks M_i = J_i^T J_i (3.9a), block-diagonal approximation (3.13), from the exact
     # derivative of the model at the estimate (the secant's smoothing would understate the

@@ -49,12 +49,14 @@ struct JacobianPolicy {
 
 // The same two gradients for Joseph's interpolating model (ray_walk.hpp).  There
 //     P = L sum_k f_k(x(t_k)),  t_k = (c_k - o'_m) / d'_m,  L = h_m / |d'_m|,
-// with m the major axis, c_k the centre planes and f_k the in-plane interpolant, so with
+// with m the sample axis, c_k the centre planes and f_k the in-plane interpolant, so with
 // G = sum_k grad f_k and T = sum_k t_k grad f_k (both without an m component):
 //     dP/do'_c = L G_c,  dP/dd'_c = L T_c  (c minor),
 //     dP/do'_m = -L (d' . G) / d'_m,  dP/dd'_m = -P / d'_m - L (d' . T) / d'_m.
 // The interpolant is continuous, so unlike the chord model's this derivative is bounded: it
-// jumps (by a bounded amount) only where a sample crosses a line of voxel centres.
+// jumps (by a bounded amount) only where a sample crosses a line of voxel centres.  Rays near
+// a diagonal are swept along each competing axis and blended (walk_joseph, blend below), so P
+// has no jump where the sample axis would change.
 template <int D, class T>
 struct JosephJacobianPolicy {
   static constexpr bool kCrossings = false;
