@@ -184,30 +184,27 @@ COVARIANCES = ("block-diagonal", "exact")
 _EXACT_COVARIANCE_MAX_UNKNOWNS = 12_000
 
 
-def _exact_covariance_blocks(jac, gray, grains_seen, scale, sigma: float, fixed=None) -> np.ndarray:
+def _exact_covariance_blocks(ne: NormalEquations, grains_seen, sigma: float, fixed=None) -> np.ndarray:
     """Per-grain diagonal blocks of sigma^2 (A^T A)^-1 (3.10b) over the observable grains and the
     gray levels, A = [J, E]: unlike the block-diagonal M_i^-1 of (3.13) they include the
     information a grain shares with the grains its rays also cross (and with a, b).  Dense
-    Cholesky in the scaled variables (u, w d) for conditioning; NaN blocks (with a warning) if
-    the coupled system is singular.  Unknowns held by ``fixed`` were not fitted: their rows and
-    columns are 0."""
+    Cholesky of the assembled N (:meth:`NormalEquations.assembled`, scaled variables (u, w d)
+    for conditioning); NaN blocks (with a warning) if the coupled system is singular.  Unknowns
+    held by ``fixed`` were not fitted: their rows and columns are 0."""
     import warnings
 
     from scipy import linalg as dense_linalg
-    from scipy import sparse
 
-    nd = jac.dofs
+    nd = ne.nd
     seen = np.asarray(grains_seen, dtype=np.int64)
     out = np.full((seen.size, nd, nd), np.nan)
     if seen.size == 0:
         return out
     cols = (seen[:, None] * nd + np.arange(nd)).ravel()
     free = np.ones(cols.size, dtype=bool) if fixed is None else ~np.asarray(fixed).ravel()[cols]
-    s = scale[cols[free]]
-    a = jac.tocsc()[:, cols[free]] @ sparse.diags(s)
-    if gray is not None:
-        a = sparse.hstack([a, sparse.csc_matrix(gray)], format="csc")
-    n_mat = (a.T @ a).toarray()
+    s = ne.scale[cols[free]]
+    sel = np.concatenate([cols[free], ne.n_q + np.arange(ne.m)])
+    n_mat = ne.assembled()[sel][:, sel].toarray()
     try:
         factor = dense_linalg.cho_factor(n_mat)
     except np.linalg.LinAlgError:
@@ -511,7 +508,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
             status.append("converged" if message in _CONVERGED else "not converged")
     if covariance == "exact":
         seen = [i for i, st in enumerate(status) if st in ("converged", "not converged")]
-        cov[seen] = _exact_covariance_blocks(jq, gray, seen, _scales(grains), sig, fixed)
+        cov[seen] = _exact_covariance_blocks(NormalEquations(jq, _scales(grains), gray, r), seen, sig, fixed)
     return CorrelationResult(q=q, a=a, b=b, status=status, iterations=it, cost=cost, covariance=cov, sigma=sig,
                              fisher=fisher, message=message, seconds=time.perf_counter() - t_start,
                              timing=timing, damping=damping)

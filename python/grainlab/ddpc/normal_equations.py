@@ -124,7 +124,8 @@ class NormalEquations:
             return self._solve_direct(lam, active)
         return self._solve_cg(lam, active, tolerance, max_iterations)
 
-    def _assembled(self) -> sparse.csc_matrix:
+    def assembled(self) -> sparse.csc_matrix:
+        """N = A^T A in the scaled variables, gray-level columns last (SciPy CSC, cached)."""
         if self._n_csc is None:
             a = self.jac.tocsc() @ sparse.diags(self.scale)
             if self.gray is not None:
@@ -133,7 +134,7 @@ class NormalEquations:
         return self._n_csc
 
     def _solve_direct(self, lam, active) -> np.ndarray:
-        n_act = self._assembled()[active][:, active]
+        n_act = self.assembled()[active][:, active]
         lhs = (n_act + sparse.diags(lam[active] * self.diag[active])).tocsc()
         delta = np.zeros(self.size)
         delta[active] = splinalg.spsolve(lhs, -self.g[active])

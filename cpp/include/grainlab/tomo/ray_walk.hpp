@@ -458,8 +458,10 @@ inline bool walk_joseph_along(const Ray<D>& ray, const VoxelGrid<D>& g, int m, d
   for (index_t k = k_lo; k < in_lo && k <= k_hi; ++k) checked(k);
   std::array<bool, 2 * kMinor> all_valid;
   all_valid.fill(true);
-  if constexpr (D == 3 && !Policy::kGradient) {
-    // the bulk of a volume projection: bilinear samples, written out
+  if constexpr (D == 3) {
+    // the bulk of the work: interior bilinear samples, written out.  Gradient policies read the
+    // four corners themselves and accumulate the interpolant's value and gradient
+    // (JosephJacobianPolicy::bilinear); the others get one call per corner.
     const index_t s0 = stride[0], s1 = stride[1], sm = g.stride[m];
     const index_t n0 = n_minor[0] - 2, n1 = n_minor[1] - 2;
     for (index_t k = in_lo; k <= in_hi; ++k) {
@@ -469,26 +471,15 @@ inline bool walk_joseph_along(const Ray<D>& ray, const VoxelGrid<D>& g, int m, d
       const index_t i1 = std::min(std::max(static_cast<index_t>(u1), index_t{0}), n1);
       const double f0 = u0 - static_cast<double>(i0), f1 = u1 - static_cast<double>(i1);
       const index_t base = k * sm + i0 * s0 + i1 * s1;
-      const double l0 = length * (1.0 - f0), l1 = length * f0;
-      policy(base, l0 * (1.0 - f1));
-      policy(base + s0, l1 * (1.0 - f1));
-      policy(base + s1, l0 * f1);
-      policy(base + s0 + s1, l1 * f1);
-    }
-    in_lo = in_hi + 1;  // done
-  }
-  if constexpr (D == 3 && Policy::kGradient) {
-    // the same for gradient policies: the policy reads the four corners and accumulates the
-    // value and gradient of the bilinear interpolant (JosephJacobianPolicy::bilinear)
-    const index_t s0 = stride[0], s1 = stride[1], sm = g.stride[m];
-    const index_t n0 = n_minor[0] - 2, n1 = n_minor[1] - 2;
-    for (index_t k = in_lo; k <= in_hi; ++k) {
-      const double kd = static_cast<double>(k);
-      const double u0 = ua[0] + ub[0] * kd, u1 = ua[1] + ub[1] * kd;
-      const index_t i0 = std::min(std::max(static_cast<index_t>(u0), index_t{0}), n0);
-      const index_t i1 = std::min(std::max(static_cast<index_t>(u1), index_t{0}), n1);
-      policy.bilinear(t_first + dt * kd, k * sm + i0 * s0 + i1 * s1, s0, s1, u0 - static_cast<double>(i0),
-                      u1 - static_cast<double>(i1));
+      if constexpr (Policy::kGradient) {
+        policy.bilinear(t_first + dt * kd, base, s0, s1, f0, f1);
+      } else {
+        const double l0 = length * (1.0 - f0), l1 = length * f0;
+        policy(base, l0 * (1.0 - f1));
+        policy(base + s0, l1 * (1.0 - f1));
+        policy(base + s1, l0 * f1);
+        policy(base + s0 + s1, l1 * f1);
+      }
     }
     in_lo = in_hi + 1;  // done
   }
