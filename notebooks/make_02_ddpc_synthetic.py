@@ -330,7 +330,7 @@ errors 26.6, 2.6 and $3.3\times10^{-13}$).
 
 ## 4 · Noise: Monte Carlo against Fisher (sec. 3.2)
 
-Gaussian noise of standard deviation $\sigma = \max P / 50$ (SNR 50) on the two projections of the
+Gaussian noise of standard deviation $\sigma = \max P / 50$ (50 relative to the peak; the thesis measures SNR against the RMS, (2.40)) on the two projections of the
 single grain; each realisation is correlated from the truth with gray levels fixed
 (`noise.monte_carlo`), and the empirical covariance of $\delta\mathbf q$ is compared with the
 prediction $\sigma^2 M^{-1}$, $M = J^\mathsf{T} J$ (3.10b).  With $N$ realisations a variance
@@ -344,7 +344,7 @@ t_mc = time.perf_counter() - t
 var_mc = np.diag(mc["covariance"][0])
 var_f = np.diag(mc["predicted"][0])
 statuses = [s[0] for s in mc["status"]]
-print(f"sigma = {sigma:.3f} (SNR 50), {N_REAL} realisations in {t_mc:.1f} s; statuses:",
+print(f"sigma = {sigma:.3f} (max P / 50), {N_REAL} realisations in {t_mc:.1f} s; statuses:",
       {s: statuses.count(s) for s in set(statuses)})
 names = ("u_x (vox)", "u_z (vox)", "w (deg)")
 conv = np.array([1.0, 1.0, np.rad2deg(1.0)])

@@ -210,26 +210,40 @@ def test_normal_equations_solve_matches_dense(rng):
 
 @pytest.mark.slow
 def test_3d_pack_with_noise_matches_fisher_prediction():
-    """Sec. 3.2 in 3D: 64 irregular grains, the near-parallel cone of the star-grain test, 4
-    views, 2 x 2 integrated sub-rays, Gaussian noise at SNR 50 (sigma = max P / 50), started at
-    the truth.  The errors normalised by the predicted standard deviations sqrt(sigma^2
-    diag M_i^-1) (3.10b) must have unit mean square: with 384 of them the sample value has a
-    relative standard error sqrt(2/384) = 7 %; we accept 3 of them (and the block-diagonal
-    approximation (3.13), which neglects the coupling of grains seen along one ray)."""
-    from grainlab.ddpc.noise import gaussian_noise
+    """Sec. 3.2 in 3D, as D-DPC is used: 64 irregular grains in a dense pack, the near-parallel
+    cone of the star-grain test, 4 views, Joseph's model and its analytic Jacobian, started at
+    rest, Gaussian noise at SNR 50 as the thesis measures it (2.40) (sigma_for_snr: ~P_rms / 71).
+    The errors normalised by the predicted standard deviations sqrt(sigma^2 [(A^T A)^-1]_kk)
+    (3.10b, covariance="exact": the grains seen along one ray are coupled) must have unit mean
+    square, for the translations and the rotations apart: two noise draws give 384 of each, a
+    sample mean square with relative standard error sqrt(2 / 384) = 7 %; we accept 3 of them.
+    (Measured: 0.91 / 0.96 here; over 24 draws on 3 packs 0.98-1.04 per component.  At
+    sigma = max P / 50, an SNR of 8-9 by (2.40), the rotations of these sharp grains leave the
+    linear regime of the estimate: 1.41 here, 1.33-1.57 over the 24 draws, 1.04-1.09 at
+    sigma = max P / 200.)  The block-diagonal prediction (3.13) neglects the coupling, so its
+    variances can only be smaller (a Schur-complement bound; measured: by 8 %)."""
+    from grainlab.ddpc.noise import gaussian_noise, sigma_for_snr
 
     rng = np.random.default_rng(5)
     gs, size = star_pack(rng, per_side=4, dtype=np.float64)
     geo = ConeBeam3D(4.0 * size, 8.0 * size, 2.0, (int(1.2 * size) + 6,) * 2, [0.0, 45.0, 90.0, 135.0])
     q_true = small_motion(rng, gs.n_grains, 3)
-    clean = gs.project(geo, q_true, subrays=2)
-    sigma = float(clean.max()) / 50
-    noisy = gaussian_noise(clean, sigma, rng)
-    res = correlate(gs, geo, noisy, q0=q_true, gray_affine=False, subrays=2, sigma=sigma)
-    std = np.sqrt(np.einsum("nii->ni", res.covariance))
-    z = (res.q - q_true) / std
-    ms = float(np.mean(z ** 2))
-    assert abs(ms - 1) < 3 * np.sqrt(2 / z.size), ms
+    clean = gs.project(geo, q_true, method="joseph")
+    sigma = sigma_for_snr(clean, 50.0)
+    z = []
+    for _ in range(2):
+        noisy = gaussian_noise(clean, sigma, rng)
+        res = correlate(gs, geo, noisy, gray_affine=False, sigma=sigma, method="joseph", jacobian="analytic",
+                        covariance="exact")
+        assert res.converged, res.message
+        z.append((res.q - q_true) / np.sqrt(np.einsum("nii->ni", res.covariance)))
+        block = correlate(gs, geo, noisy, q0=res.q, gray_affine=False, sigma=sigma, method="joseph",
+                          jacobian="analytic", max_iterations=0).covariance
+        assert np.all(np.einsum("nii->ni", block) <= np.einsum("nii->ni", res.covariance) * (1 + 1e-9))
+    z = np.concatenate(z)
+    for part in (z[:, :3], z[:, 3:]):
+        ms = float(np.mean(part ** 2))
+        assert abs(ms - 1) < 3 * np.sqrt(2 / part.size), ms
 
 
 def test_inputs_round_trip_and_rerun_reproduces(tmp_path, rng):

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from grainlab.ddpc import GrainSet
-from grainlab.ddpc.noise import detector_sigma, fisher, gaussian_noise, monte_carlo, realistic_noise
+from grainlab.ddpc.noise import detector_sigma, fisher, gaussian_noise, monte_carlo, realistic_noise, sigma_for_snr
 from grainlab.tomo import Parallel2D
 from grainlab.tomo.phantoms import ellipse_image
 
@@ -16,6 +16,25 @@ def test_gaussian_noise_statistics(rng):
     assert abs(n.std() - 0.3) < 4 * 0.3 / np.sqrt(2 * n.size)
     with pytest.raises(ValueError, match="sigma"):
         gaussian_noise(p, -1.0, rng)
+
+
+def test_sigma_for_snr_gives_that_snr_as_the_thesis_measures_it(rng):
+    """Two copies noised with sigma_for_snr(P, s) measure SNR s by (2.40) (tomo.snr, an
+    independent implementation of the measurement).  ||b2 - b1|| over K = 40 000 pixels has a
+    relative standard error 1 / sqrt(2 K) = 0.35 %; we accept 4 of them."""
+    from grainlab.tomo import snr
+
+    p = np.tile(ellipse_image((200, 200), 1.0, 40.0, 70.0).sum(axis=0), (200, 1))   # 200 rows of an ellipse's chords
+    for target in (2.0, 50.0):
+        sigma = sigma_for_snr(p, target)
+        b1, b2 = gaussian_noise(p, sigma, rng), gaussian_noise(p, sigma, rng)
+        assert snr(b1, b2) == pytest.approx(target, rel=4 / np.sqrt(2 * p.size))
+    # relative to the RMS of the projections, not to their maximum
+    assert sigma_for_snr(p, 50.0) == pytest.approx(np.sqrt(np.mean(p ** 2)) / np.sqrt(2 * 50.0 ** 2 - 0.5))
+    with pytest.raises(ValueError, match="snr"):
+        sigma_for_snr(p, 0.4)
+    with pytest.raises(ValueError, match="all zero"):
+        sigma_for_snr(np.zeros((3, 4)), 50.0)
 
 
 def test_detector_model_equations():

@@ -481,7 +481,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
 
     # Fisher blocks M_i = J_i^T J_i (3.9a), block-diagonal approximation (3.13), from the exact
     # derivative of the model at the estimate (the secant's smoothing would understate the
-    # information: measured on a 64-grain pack at SNR 50, mean (dq / predicted std)^2 = 0.88
+    # information: measured on a 64-grain pack, sigma = max P / 50, mean (dq / predicted std)^2 = 0.88
     # with the analytic blocks, 0.28 with one-voxel secant blocks); the thesis's fixed-step
     # differences when those were asked for.  A Jacobian still held is the one at q.
     if adaptive and (jq is None or np.any(steps > 0)):

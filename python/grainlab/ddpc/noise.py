@@ -1,6 +1,7 @@
 """Noise and the statistical error of D-DPC (thesis sec. 3.2).
 
-* :func:`gaussian_noise`: P + N(0, sigma^2) on every pixel, eq. (3.1).
+* :func:`gaussian_noise`: P + N(0, sigma^2) on every pixel, eq. (3.1); :func:`sigma_for_snr`
+  the sigma that gives a requested SNR as the thesis measures it (2.40).
 * :func:`realistic_noise`: the detector model of the thesis: gray levels by Beer-Lambert
   (3.18)-(3.19), gray-level-dependent noise sigma(G) = sqrt(0.6 G - 2230) + 3.66 (3.16)-(3.17),
   back to projections (3.20).
@@ -21,7 +22,7 @@ from .._validation import float_array
 from .correlate import correlate
 from .grains import GrainSet
 
-__all__ = ["gaussian_noise", "detector_sigma", "realistic_noise", "fisher", "monte_carlo"]
+__all__ = ["gaussian_noise", "sigma_for_snr", "detector_sigma", "realistic_noise", "fisher", "monte_carlo"]
 
 
 def gaussian_noise(projections, sigma: float, rng: np.random.Generator) -> np.ndarray:
@@ -30,6 +31,25 @@ def gaussian_noise(projections, sigma: float, rng: np.random.Generator) -> np.nd
     if not (np.isfinite(sigma) and sigma >= 0):
         raise ValueError(f"sigma must be finite and >= 0, got {sigma!r}")
     return p + rng.normal(0.0, sigma, size=p.shape).astype(p.dtype)
+
+
+def sigma_for_snr(projections, snr: float) -> float:
+    """Per-pixel sigma of Gaussian noise for which two noisy copies b1, b2 of ``projections``
+    have, in expectation, the signal-to-noise ratio ``snr`` of eq. (2.40),
+    1/2 ||b1 + b2|| / ||b2 - b1|| (:func:`grainlab.tomo.snr`, the thesis's measurement).
+
+    With K pixels, E||b1 + b2||^2 = 4 ||P||^2 + 2 K sigma^2 and E||b2 - b1||^2 = 2 K sigma^2, so
+    sigma = ||P|| / sqrt(K (2 SNR^2 - 1/2)), about P_rms / (sqrt 2 SNR).  This SNR is relative to
+    the RMS of the projections, not their maximum: on a dense pack sigma = max P / 50 is an SNR of
+    about 9 by (2.40).
+    """
+    p = float_array("projections", projections)
+    if not (np.isfinite(snr) and snr > 0.5):
+        raise ValueError(f"snr must be finite and > 1/2 (eq. (2.40) is >= 1/2 for any noise), got {snr!r}")
+    norm = float(np.linalg.norm(p.astype(np.float64)))
+    if not norm > 0:
+        raise ValueError("projections are all zero: no signal to set a noise level against")
+    return norm / float(np.sqrt(p.size * (2.0 * snr ** 2 - 0.5)))
 
 
 def detector_sigma(gray) -> np.ndarray:
