@@ -39,6 +39,11 @@ def test_quick_experiment_end_to_end(tmp_path):
     assert r["config"]["method"] == "joseph"
     _check(r["ddpc"]["scan2"]["table"], np.zeros(3), 0.15, 0.15)
     _check(r["ddpc"]["scan3"]["table"], shift, 0.15, 0.15)
+    per_grain = r["ddpc"]["scan3"]["per_grain"]              # the rows behind the table's means
+    assert len(per_grain["status"]) == 5
+    for key, unit in (("error_u_vox", "u_vox"), ("error_w_deg", "w_deg")):
+        np.testing.assert_allclose(np.mean(per_grain[key], axis=0), [m for m, _ in r["ddpc"]["scan3"]["error"][unit]],
+                                   rtol=1e-12, atol=1e-12)
     _check(r["baselines"]["idtrack"]["table"], shift, 0.1, 0.1)
     _check(r["baselines"]["dvdic_all"]["table"], shift, 0.1, 0.1)
     assert r["baselines"]["idtrack"]["paired"] == 5

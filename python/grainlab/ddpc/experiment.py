@@ -345,7 +345,11 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
                       "container_q": res.q[container].tolist(), "a": res.a, "b": res.b,
                       "iterations": res.iterations, "message": res.message, "seconds": res.seconds,
                       "predicted_std": np.sqrt(np.nanmean(np.diagonal(res.covariance[match], axis1=1, axis2=2),
-                                                          axis=0)).tolist()}
+                                                          axis=0)).tolist(),
+                      # per true grain (the mean and std over grains above hide which grains carry the error)
+                      "per_grain": {"error_u_vox": (err[:, :3] / h).tolist(),
+                                    "error_w_deg": np.rad2deg(err[:, 3:]).tolist(),
+                                    "status": [res.status[k] for k in match]}}
     out["ddpc"] = ddpc
     out["truth"] = {k: motion_table(v, h) for k, v in truth.items()}
 
