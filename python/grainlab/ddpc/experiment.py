@@ -349,6 +349,11 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
                       # per true grain (the mean and std over grains above hide which grains carry the error)
                       "per_grain": {"error_u_vox": (err[:, :3] / h).tolist(),
                                     "error_w_deg": np.rad2deg(err[:, 3:]).tolist(),
+                                    "predicted_std_u_vox": (np.sqrt(np.diagonal(res.covariance[match], axis1=1,
+                                                                                axis2=2)[:, :3]) / h).tolist(),
+                                    "predicted_std_w_deg": np.rad2deg(np.sqrt(np.diagonal(
+                                        res.covariance[match], axis1=1, axis2=2)[:, 3:])).tolist(),
+                                    "size_vox": (np.asarray(grains.size)[match] / h).tolist(),
                                     "status": [res.status[k] for k in match]}}
     out["ddpc"] = ddpc
     out["truth"] = {k: motion_table(v, h) for k, v in truth.items()}
