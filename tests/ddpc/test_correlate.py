@@ -222,7 +222,7 @@ def test_3d_pack_with_noise_matches_fisher_prediction():
     linear regime of the estimate: 1.41 here, 1.33-1.57 over the 24 draws, 1.04-1.09 at
     sigma = max P / 200.)  The block-diagonal prediction (3.13) neglects the coupling, so its
     variances can only be smaller (a Schur-complement bound; measured: by 8 %)."""
-    from grainlab.ddpc.noise import gaussian_noise, sigma_for_snr
+    from grainlab.ddpc.noise import fisher, gaussian_noise, sigma_for_snr
 
     rng = np.random.default_rng(5)
     gs, size = star_pack(rng, per_side=4, dtype=np.float64)
@@ -237,8 +237,7 @@ def test_3d_pack_with_noise_matches_fisher_prediction():
                         covariance="exact")
         assert res.converged, res.message
         z.append((res.q - q_true) / np.sqrt(np.einsum("nii->ni", res.covariance)))
-        block = correlate(gs, geo, noisy, q0=res.q, gray_affine=False, sigma=sigma, method="joseph",
-                          jacobian="analytic", max_iterations=0).covariance
+        block = sigma ** 2 * np.linalg.inv(fisher(gs, geo, res.q, method="joseph"))   # (3.10b), (3.13)
         assert np.all(np.einsum("nii->ni", block) <= np.einsum("nii->ni", res.covariance) * (1 + 1e-9))
     z = np.concatenate(z)
     for part in (z[:, :3], z[:, 3:]):

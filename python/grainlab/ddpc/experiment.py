@@ -341,19 +341,17 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
         tick(f"ddpc_{name}", t0)
         q = res.q[match]
         err = q - truth[name]
+        variance = np.diagonal(res.covariance[match], axis1=1, axis2=2)      # (grains, 6) predicted
         ddpc[name] = {"table": motion_table(q, h), "error": motion_table(err, h),
                       "container_q": res.q[container].tolist(), "a": res.a, "b": res.b,
                       "iterations": res.iterations, "message": res.message, "seconds": res.seconds,
-                      "predicted_std": np.sqrt(np.nanmean(np.diagonal(res.covariance[match], axis1=1, axis2=2),
-                                                          axis=0)).tolist(),
+                      "predicted_std": np.sqrt(np.nanmean(variance, axis=0)).tolist(),
                       # per true grain (the mean and std over grains above hide which grains carry the error)
                       "per_grain": {"error_u_vox": (err[:, :3] / h).tolist(),
                                     "error_w_deg": np.rad2deg(err[:, 3:]).tolist(),
-                                    "predicted_std_u_vox": (np.sqrt(np.diagonal(res.covariance[match], axis1=1,
-                                                                                axis2=2)[:, :3]) / h).tolist(),
-                                    "predicted_std_w_deg": np.rad2deg(np.sqrt(np.diagonal(
-                                        res.covariance[match], axis1=1, axis2=2)[:, 3:])).tolist(),
-                                    "size_vox": (np.asarray(grains.size)[match] / h).tolist(),
+                                    "predicted_std_u_vox": (np.sqrt(variance[:, :3]) / h).tolist(),
+                                    "predicted_std_w_deg": np.rad2deg(np.sqrt(variance[:, 3:])).tolist(),
+                                    "size_vox": (grains.size[match] / h).tolist(),
                                     "status": [res.status[k] for k in match]}}
     out["ddpc"] = ddpc
     out["truth"] = {k: motion_table(v, h) for k, v in truth.items()}
