@@ -33,6 +33,12 @@ Method parse_method(const std::string& name) {
   throw std::invalid_argument("unknown radiological-path method '" + name + "'");
 }
 
+Beam parse_beam(const std::string& name) {
+  if (name == "integrated") return Beam::integrated;
+  if (name == "mean") return Beam::mean;
+  throw std::invalid_argument("unknown beam model '" + name + "' (integrated or mean)");
+}
+
 // Holds the arrays of a grainlab.tomo.VectorGeometry alive while a kernel reads them.
 template <int D>
 struct BoundGeometry {
@@ -78,7 +84,7 @@ VoxelGrid<D> make_grid(const std::vector<index_t>& shape_zyx, const std::vector<
 
 template <int D, class T>
 py::tuple project_volume_d(const carray<T>& mu, const std::vector<double>& h, const std::vector<double>& first,
-                           const py::object& geometry, const std::string& method, int subrays) {
+                           const py::object& geometry, const std::string& method, int subrays, const std::string& beam) {
   const std::vector<index_t> shape(mu.shape(), mu.shape() + mu.ndim());
   const VoxelGrid<D> grid = make_grid<D>(shape, h, first);
   BoundGeometry<D> geo(geometry);
@@ -87,38 +93,41 @@ py::tuple project_volume_d(const carray<T>& mu, const std::vector<double>& h, co
   index_t hits;
   {
     py::gil_scoped_release release;
-    hits = project_volume<D, T>(mu.data(), grid, geo.view, m, subrays, out.mutable_data());
+    hits = project_volume<D, T>(mu.data(), grid, geo.view, m, subrays, out.mutable_data(), parse_beam(beam));
   }
   return py::make_tuple(out, hits);
 }
 
 template <class T>
 py::tuple project_volume_py(const carray<T>& mu, const std::vector<double>& h, const std::vector<double>& first,
-                            const py::object& geometry, const std::string& method, int subrays) {
-  if (mu.ndim() == 3) return project_volume_d<3, T>(mu, h, first, geometry, method, subrays);
-  if (mu.ndim() == 2) return project_volume_d<2, T>(mu, h, first, geometry, method, subrays);
+                            const py::object& geometry, const std::string& method, int subrays,
+                            const std::string& beam) {
+  if (mu.ndim() == 3) return project_volume_d<3, T>(mu, h, first, geometry, method, subrays, beam);
+  if (mu.ndim() == 2) return project_volume_d<2, T>(mu, h, first, geometry, method, subrays, beam);
   throw std::invalid_argument("volume must be 2D or 3D");
 }
 
 template <int D, class T>
 carray<T> backproject_d(const carray<T>& sino, const std::vector<index_t>& shape, const std::vector<double>& h,
-                        const std::vector<double>& first, const py::object& geometry, const std::string& method) {
+                        const std::vector<double>& first, const py::object& geometry, const std::string& method,
+                        int subrays) {
   const VoxelGrid<D> grid = make_grid<D>(shape, h, first);
   BoundGeometry<D> geo(geometry);
   const Method m = parse_method(method);
   carray<T> out(std::vector<py::ssize_t>(shape.begin(), shape.end()));
   {
     py::gil_scoped_release release;
-    backproject_volume<D, T>(sino.data(), grid, geo.view, m, out.mutable_data());
+    backproject_volume<D, T>(sino.data(), grid, geo.view, m, out.mutable_data(), subrays);
   }
   return out;
 }
 
 template <class T>
 carray<T> backproject_py(const carray<T>& sino, const std::vector<index_t>& shape, const std::vector<double>& h,
-                         const std::vector<double>& first, const py::object& geometry, const std::string& method) {
-  if (shape.size() == 3) return backproject_d<3, T>(sino, shape, h, first, geometry, method);
-  if (shape.size() == 2) return backproject_d<2, T>(sino, shape, h, first, geometry, method);
+                         const std::vector<double>& first, const py::object& geometry, const std::string& method,
+                         int subrays) {
+  if (shape.size() == 3) return backproject_d<3, T>(sino, shape, h, first, geometry, method, subrays);
+  if (shape.size() == 2) return backproject_d<2, T>(sino, shape, h, first, geometry, method, subrays);
   throw std::invalid_argument("volume must be 2D or 3D");
 }
 
@@ -276,10 +285,11 @@ template <class T>
 void def_typed(py::module_& m) {
   m.def("project_volume", &project_volume_py<T>, py::arg("mu").noconvert(), py::arg("voxel_size"),
         py::arg("first_centre"), py::arg("geometry"), py::arg("method"), py::arg("subrays"),
+        py::arg("beam") = "integrated",
         "Forward projection of a volume; returns (projections, number of rays meeting the volume).");
   m.def("backproject_volume", &backproject_py<T>, py::arg("sino").noconvert(), py::arg("shape"),
         py::arg("voxel_size"), py::arg("first_centre"), py::arg("geometry"), py::arg("method"),
-        "Exact adjoint of project_volume (lumped beam).");
+        py::arg("subrays") = 1, "Exact adjoint of the linear project_volume (lumped beam, or beam='mean').");
   m.def("project_grains", &project_grains_py<T>, py::arg("data").noconvert(), py::arg("offsets"),
         py::arg("shapes"), py::arg("first_centres"), py::arg("centres"), py::arg("voxel_size"), py::arg("q"),
         py::arg("geometry"), py::arg("method"), py::arg("subrays"),

@@ -94,6 +94,8 @@ def _ddpc_experiment(args) -> int:
         config = dataclasses.replace(config, grain_texture=args.texture)
     if args.method is not None:
         config = dataclasses.replace(config, method=args.method)   # with that model's own Jacobian
+    if args.subrays is not None:
+        config = dataclasses.replace(config, subrays=args.subrays)
     results = run_experiment(config, workdir=out, progress=not args.quiet, log=None if args.quiet else print)
     text = tables_markdown(results)
     with open(md_path, "w") as f:
@@ -210,6 +212,8 @@ def main(argv=None) -> int:
     e.add_argument("--method", choices=("jacobs", "joseph"), default=None,
                    help="D-DPC projection model: 'joseph' (interpolated voxels, the default) or 'jacobs' "
                         "(the thesis's chord model)")
+    e.add_argument("--subrays", type=int, default=None,
+                   help="sub-rays per pixel side in SART and D-DPC (integrated beam (3.27); default: the config's)")
     e.add_argument("--quiet", action="store_true")
     e.add_argument("--overwrite", action="store_true", help="replace tables.md / results.json")
     e.set_defaults(func=_ddpc_experiment)

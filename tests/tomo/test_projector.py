@@ -216,6 +216,32 @@ def test_integrated_beam_is_mean_intensity(rng):
     np.testing.assert_allclose(got, -np.log(np.exp(-subs).mean(axis=0)), rtol=1e-12, atol=1e-13)
 
 
+def test_mean_beam_is_mean_of_subpixel_projections(rng):
+    """beam="mean" equals the plain mean of the n sub-pixel line integrals (SART's linear form)."""
+    vol = Volume(rng.uniform(0, 0.3, size=(16, 16)), 1.0)
+    n, angles = 3, [10.0, 75.0]
+    got = project(vol, Parallel2D(1.0, 20, angles), subrays=n, beam="mean")
+    subs = np.stack([project(vol, Parallel2D(1.0, 20, angles, offset=((k + 0.5) / n - 0.5))) for k in range(n)])
+    # the same terms summed in the same order, then one division: float64 round-off
+    np.testing.assert_allclose(got, subs.mean(axis=0), rtol=1e-14, atol=1e-15)
+    with pytest.raises(ValueError, match="beam"):
+        project(vol, Parallel2D(1.0, 20, angles), subrays=n, beam="log")
+
+
+@pytest.mark.parametrize("ndim,method", [(2, "jacobs"), (3, "jacobs"), (3, "joseph")])
+@pytest.mark.parametrize("cone", [False, True])
+def test_mean_beam_adjoint_dot_product(rng, ndim, cone, method):
+    """backproject(..., subrays=n) is the exact adjoint of project(..., subrays=n, beam="mean")."""
+    vol = random_volume(rng, ndim)
+    geo = random_vector_geometry(rng, ndim, n_angles=6, cone=cone)
+    y = rng.normal(size=geo.projection_shape)
+    ax = project(vol, geo, method, subrays=2, beam="mean")
+    aty = backproject(y, geo, vol, method, subrays=2)
+    scale = np.vdot(np.abs(ax), np.abs(y))
+    # the same products summed in different orders: float64 round-off
+    assert abs(np.vdot(ax, y) - np.vdot(vol.data, aty.data)) <= 1e3 * F64 * scale
+
+
 # ---- bad input --------------------------------------------------------------------------
 
 def test_bad_volumes():

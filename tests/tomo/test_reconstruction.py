@@ -39,6 +39,21 @@ def test_consistent_data_converge(phantom, subsets):
     assert r.volume.data.min() >= 0.0
 
 
+def test_subray_sart_converges_on_its_own_operator(phantom):
+    """SART with subrays=2 fits data made by its linear operator (beam="mean"), whose adjoint
+    it uses; the same passes on the lumped model stall at that model's misfit."""
+    vol, g, _ = phantom
+    b = project(vol, g, subrays=2, beam="mean")
+    like = Volume(np.zeros(vol.shape), 1.0)
+    r = sart(b, g, like, iterations=30, subsets=8, stall=0.0, subrays=2)
+    assert np.all(np.diff(r.epsilon) < 0)
+    # measured eps 0.0024 after 30 passes (error 0.028): the bound is about twice it, as above
+    assert r.epsilon[-1] < 0.005
+    # the lumped model cannot fit these data: measured eps 0.019 (error 0.067)
+    lumped = sart(b, g, like, iterations=30, subsets=8, stall=0.0)
+    assert lumped.epsilon[-1] > 4 * r.epsilon[-1]
+
+
 def test_os_sart_is_faster_per_pass(phantom):
     vol, g, b = phantom
     like = Volume(np.zeros(vol.shape), 1.0)

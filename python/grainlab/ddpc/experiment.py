@@ -118,7 +118,7 @@ class ExperimentConfig:
 
     def key(self) -> str:
         d = dataclasses.asdict(self)
-        for k in ("ddpc_angles", "projection_study", "photon_study", "max_iterations", "baselines", "subrays", "jacobian",
+        for k in ("ddpc_angles", "projection_study", "photon_study", "max_iterations", "baselines", "jacobian",
                   "rotation_max_deg", "scan2_intensity"):
             d.pop(k)
         return json.dumps(d, sort_keys=True)
@@ -278,7 +278,7 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
         t0 = time.perf_counter()
         # SART's system matrix is the D-DPC model at q = 0 (2.38): one method for both
         r1 = sart(p1, geometry, like, iterations=config.sart_iterations, subsets=config.sart_subsets, target=target,
-                  method=config.method, progress=progress)
+                  method=config.method, subrays=config.subrays, progress=progress)
         tick("sart_scan1", t0)
         rec["scan1"] = r1.volume
         extra["sart_scan1"] = {"iterations": r1.iterations, "epsilon": r1.epsilon[-1], "stopped": r1.stopped,
@@ -289,7 +289,7 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
             tick("scan_3_full", t0)
             t0 = time.perf_counter()
             r3 = sart(p3_full, geometry, like, iterations=config.sart_iterations, subsets=config.sart_subsets,
-                      target=target, method=config.method, progress=progress)
+                      target=target, method=config.method, subrays=config.subrays, progress=progress)
             rec["scan3"] = r3.volume
             tick("sart_scan3", t0)
             extra["sart_scan3"] = {"iterations": r3.iterations, "epsilon": r3.epsilon[-1], "stopped": r3.stopped}

@@ -96,7 +96,8 @@ def check_detector_beyond(vg: VectorGeometry, lower: np.ndarray, upper: np.ndarr
                          "rays would end inside it (move the detector beyond the sample)")
 
 
-def project(volume: Volume, geometry: Geometry, method: str = "jacobs", subrays: int = 1) -> np.ndarray:
+def project(volume: Volume, geometry: Geometry, method: str = "jacobs", subrays: int = 1,
+            beam: str = "integrated") -> np.ndarray:
     """Projections of ``volume`` in ``geometry``: line integrals of attenuation, log(I0/I) (2.5).
 
     Parameters
@@ -110,6 +111,10 @@ def project(volume: Volume, geometry: Geometry, method: str = "jacobs", subrays:
     subrays : n > 1 traces n x n sub-rays per pixel (n in 2D) at the centres of an even split
         of the pixel and returns -log of their mean intensity (integrated beam, (3.27)); n = 1 is
         the lumped beam through the pixel centre.
+    beam : how sub-rays combine.  ``"integrated"`` (default): -log of their mean intensity, the
+        physical pixel (3.27).  ``"mean"``: the mean of their line integrals -- its linearisation
+        about equal sub-ray paths, a linear operator whose exact adjoint is
+        ``backproject(..., subrays=n)``; SART uses it as its system matrix.
 
     Returns
     -------
@@ -120,18 +125,23 @@ def project(volume: Volume, geometry: Geometry, method: str = "jacobs", subrays:
     vg = vector_geometry(geometry, volume.ndim)
     method = check_method(method, volume.ndim, volume.voxel_size)
     subrays = check_subrays(subrays)
+    if beam not in ("integrated", "mean"):
+        raise ValueError(f"beam must be 'integrated' or 'mean', got {beam!r}")
     check_source_outside(vg, volume.lower, volume.upper, "volume")
     check_detector_beyond(vg, volume.lower, volume.upper, "volume")
     out, hits = _core.tomo.project_volume(volume.data, list(volume.voxel_size), list(volume.origin), vg,
-                                          method, subrays)
+                                          method, subrays, beam)
     if hits == 0:
         warnings.warn("no ray of the geometry meets the volume: the projections are all zero",
                       GeometryWarning, stacklevel=2)
     return out
 
 
-def backproject(sinogram, geometry: Geometry, volume_like: Volume, method: str = "jacobs") -> Volume:
-    """Exact adjoint of :func:`project` (lumped beam): ``A^T y`` on the grid of ``volume_like``.
+def backproject(sinogram, geometry: Geometry, volume_like: Volume, method: str = "jacobs",
+                subrays: int = 1) -> Volume:
+    """Exact adjoint of the linear :func:`project` -- the lumped beam, or with ``subrays = n``
+    the mean of n x n sub-ray line integrals (``beam="mean"``): ``A^T y`` on the grid of
+    ``volume_like``.
 
     ``sinogram`` must have shape ``geometry.projection_shape``; it is used in the dtype of
     ``volume_like``, which the result has as well.  Satisfies <A x, y> = <x, A^T y> to
@@ -142,11 +152,12 @@ def backproject(sinogram, geometry: Geometry, volume_like: Volume, method: str =
     vg = vector_geometry(geometry, volume_like.ndim)
     y = check_projection_data("sinogram", sinogram, vg)
     method = check_method(method, volume_like.ndim, volume_like.voxel_size)
+    subrays = check_subrays(subrays)
     check_source_outside(vg, volume_like.lower, volume_like.upper, "volume")
     check_detector_beyond(vg, volume_like.lower, volume_like.upper, "volume")
     y = np.ascontiguousarray(y, dtype=volume_like.dtype)
     data = _core.tomo.backproject_volume(y, list(volume_like.shape), list(volume_like.voxel_size),
-                                         list(volume_like.origin), vg, method)
+                                         list(volume_like.origin), vg, method, subrays)
     return Volume(data, volume_like.voxel_size, volume_like.origin)
 
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from .._validation import float_array
 from .geometry import Geometry
-from .projector import backproject, check_projection_data, project, vector_geometry
+from .projector import backproject, check_projection_data, check_subrays, project, vector_geometry
 from .volume import Volume
 
 __all__ = ["sart", "SartResult", "snr", "noise_sigma", "relative_noise", "discrepancy_target"]
@@ -132,7 +132,7 @@ def _load_checkpoint(path, shape, fingerprint):
 def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int = 50, subsets: int = 1,
          relaxation: float = 1.0, nonnegative: bool = True, target: float | None = None, stall: float = 1e-3,
          x0: Volume | None = None, method: str = "jacobs", checkpoint=None, checkpoint_every: int = 5,
-         progress: bool = False) -> SartResult:
+         progress: bool = False, subrays: int = 1) -> SartResult:
     """Reconstruct a volume from projections with SART (``subsets = 1``) or OS-SART.
 
     Parameters
@@ -150,6 +150,11 @@ def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int =
     checkpoint : HDF5 path; the iterate is saved there every ``checkpoint_every`` passes and at
         the end, and a run with the same inputs resumes from it.
     progress : show a tqdm bar.
+    subrays : n > 1 makes each pixel the mean of n x n sub-ray line integrals
+        (``project(..., beam="mean")``, adjoint ``backproject(..., subrays=n)``): the linear
+        form of the integrated beam (3.27) that D-DPC uses with ``subrays=n``, so that the
+        system matrix stays the D-DPC model at q = 0 (2.38) up to second order in the spread
+        of the sub-ray paths.  Costs n x n times the lumped beam.
     """
     t0 = time.perf_counter()
     if not isinstance(volume_like, Volume):
@@ -165,6 +170,7 @@ def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int =
     norm_b = float(np.linalg.norm(b.astype(np.float64)))
     if not norm_b > 0:
         raise ValueError("the projections are all zero: nothing to reconstruct")
+    subrays = check_subrays(subrays)
     dtype = volume_like.dtype
     grid = Volume(np.zeros(volume_like.shape, dtype=dtype), volume_like.voxel_size, volume_like.origin)
     if x0 is not None:
@@ -179,18 +185,18 @@ def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int =
     ones = Volume(np.ones(grid.shape, dtype=dtype), grid.voxel_size, grid.origin)
     w_inv, v_inv = [], []
     for g in geoms:
-        w = project(ones, g, method)
+        w = project(ones, g, method, subrays, beam="mean")
         w_inv.append(np.where(w > 0, 1.0 / np.where(w > 0, w, 1), 0).astype(dtype))
-        v = backproject(np.ones(g.projection_shape, dtype=dtype), g, grid, method).data
+        v = backproject(np.ones(g.projection_shape, dtype=dtype), g, grid, method, subrays).data
         v_inv.append(np.where(v > 0, 1.0 / np.where(v > 0, v, 1), 0).astype(dtype))
 
     def reprojection(xx):
         """A x over all angles and epsilon (2.39).  The next pass's first subset takes its rows
         of A x from here: each pixel is computed alone, so they equal that subset's projection."""
-        ax = project(Volume(xx, grid.voxel_size, grid.origin), vg, method)
+        ax = project(Volume(xx, grid.voxel_size, grid.origin), vg, method, subrays, beam="mean")
         return ax, float(np.linalg.norm(ax.astype(np.float64) - b) / norm_b)
 
-    fingerprint = f"{vg.projection_shape}|{grid.shape}|{subsets}|{relaxation}|{nonnegative}|{method}|" \
+    fingerprint = f"{vg.projection_shape}|{grid.shape}|{subsets}|{relaxation}|{nonnegative}|{method}|{subrays}|" \
                   f"{float(np.sum(b, dtype=np.float64)):.12e}|{float(np.sum(vg.det_center)):.12e}"
     start = 0
     if checkpoint is not None and os.path.exists(checkpoint):
@@ -211,9 +217,10 @@ def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int =
     else:
         while it < int(iterations):
             for k, (g, idx, wi, vi) in enumerate(zip(geoms, parts, w_inv, v_inv)):
-                ax_sub = ax[idx] if k == 0 else project(Volume(x, grid.voxel_size, grid.origin), g, method)
+                ax_sub = ax[idx] if k == 0 else project(Volume(x, grid.voxel_size, grid.origin), g, method, subrays,
+                                                        beam="mean")
                 r = b[idx] - ax_sub
-                x += (relaxation * vi) * backproject(r * wi, g, grid, method).data
+                x += (relaxation * vi) * backproject(r * wi, g, grid, method, subrays).data
                 if nonnegative:
                     np.maximum(x, 0, out=x)
             it += 1

@@ -78,10 +78,16 @@ inline Ray<D> subray(const DetectorRow<D>& row, index_t j, int s, int n) {
   return row.ray(static_cast<double>(j) + dc, dr);
 }
 
+// How the sub-rays of a pixel combine.  integrated: -log of their mean intensity, the
+// physical pixel (3.27), non-linear in mu.  mean: the mean of their line integrals, its
+// linearisation about equal sub-ray paths (exact to second order in their spread) -- a linear
+// operator, so SART can use it as its system matrix with backproject_volume as the adjoint.
+enum class Beam { integrated, mean };
+
 // out: (n_angles, rows, cols).  Returns the number of (sub-)rays that met the volume box.
 template <int D, class T>
 index_t project_volume(const T* mu, const VoxelGrid<D>& grid, const DetectorGeometry<D>& geo,
-                       Method method, int subrays, T* out) {
+                       Method method, int subrays, T* out, Beam beam = Beam::integrated) {
   index_t hits = 0;
   const int n_sub = subrays_per_pixel<D>(subrays);
   const TracingVolume<D, T> traced(mu, grid);
@@ -109,7 +115,13 @@ index_t project_volume(const T* mu, const VoxelGrid<D>& grid, const DetectorGeom
             if (walk(subray<D>(row, j, s, subrays), traced.grid, policy)) ++hits;
             p[s] = policy.sum;
           }
-          out_row[j] = static_cast<T>(integrated_beam(p.data(), n_sub));
+          if (beam == Beam::integrated) {
+            out_row[j] = static_cast<T>(integrated_beam(p.data(), n_sub));
+          } else {
+            double sum = 0.0;
+            for (int s = 0; s < n_sub; ++s) sum += p[s];
+            out_row[j] = static_cast<T>(sum / n_sub);
+          }
         }
       });
     }
@@ -117,10 +129,11 @@ index_t project_volume(const T* mu, const VoxelGrid<D>& grid, const DetectorGeom
   return hits;
 }
 
-// Exact adjoint of project_volume with subrays = 1: out = A^T sino.
+// Exact adjoint of the linear project_volume (subrays = 1, or Beam::mean): out = A^T sino.
 template <int D, class T>
 void backproject_volume(const T* sino, const VoxelGrid<D>& grid, const DetectorGeometry<D>& geo,
-                        Method method, T* out) {
+                        Method method, T* out, int subrays = 1) {
+  const int n_sub = subrays_per_pixel<D>(subrays);
   const VoxelGrid<D> padded = padded_grid<D, double>(grid);
   const index_t n_store = storage_size(padded);
   std::vector<std::unique_ptr<double[], FreeDeleter>> buffers;
@@ -145,8 +158,13 @@ void backproject_volume(const T* sino, const VoxelGrid<D>& grid, const DetectorG
         for (index_t j = j0; j < j1; ++j) {
           const double y = static_cast<double>(sino[(a * geo.rows + i) * geo.cols + j]);
           if (y == 0.0) continue;
-          policy.value = y;
-          walk(row.ray(static_cast<double>(j)), padded, policy);
+          if (n_sub == 1) {
+            policy.value = y;
+            walk(row.ray(static_cast<double>(j)), padded, policy);
+            continue;
+          }
+          policy.value = y / n_sub;
+          for (int s = 0; s < n_sub; ++s) walk(subray<D>(row, j, s, subrays), padded, policy);
         }
       });
       // for_each_detector_tile ends with the implicit barrier of its omp for.  Reduce the
