@@ -63,7 +63,16 @@ class ExperimentConfig:
     Jacobian) or ``"jacobs"`` (the thesis's chord model, with the adaptive secant), whose
     staircase in sub-voxel motions along the rotation axis of the near-parallel beam limits
     the accuracy along y (sec. 3.3).  ``jacobian`` None picks that pairing; a name from
-    :data:`~grainlab.ddpc.correlate.JACOBIANS` overrides it."""
+    :data:`~grainlab.ddpc.correlate.JACOBIANS` overrides it.
+
+    ``subrays`` (default 2): n x n sub-rays per pixel in the model of SART and D-DPC.  D-DPC
+    uses the integrated beam (3.27), SART its linear form (the mean of the sub-ray line
+    integrals, equal to second order in their spread), so the two keep one system matrix
+    (2.38).  The lumped beam (1) samples each pixel at one point: moving a voxelised grain by
+    a fraction of a voxel then changes how its edges are sampled, a model error that D-DPC
+    puts into the rotations of the most symmetric grains (scan 3: 1.0 / 2.8 / 2.0 degrees std
+    with 1, 0.73 / 0.84 / 0.69 with 2).  ``scan_subrays`` (default 4): the scanner's sub-rays
+    per pixel side, finer than the model's so that the data do not share its quadrature."""
 
     seed: int = 0
     n_grains: int = 15
@@ -87,7 +96,8 @@ class ExperimentConfig:
     grain_size: float = 4.0
     grain_texture: float = 0.0
     max_iterations: int = 60
-    subrays: int = 1
+    subrays: int = 2
+    scan_subrays: int = 4
     method: str = "joseph"
     jacobian: str | None = None
     baselines: bool = True
@@ -107,9 +117,14 @@ class ExperimentConfig:
     @classmethod
     def quick(cls, seed: int = 0, n_grains: int = 5) -> "ExperimentConfig":
         """The small version (CLI ``--quick``, the notebook under the test suite): 5 grains in a
-        16 mm syringe, binning 4 (0.448 mm voxels), 96-angle scans, 2 and 4 projections."""
+        16 mm syringe, binning 4 (0.448 mm voxels), 96-angle scans, 2 and 4 projections; the
+        lumped beam, and 2 x 2 sub-rays in the scanner.  Sub-rays in the model do not pay at
+        this resolution: a pixel is as wide as a voxel, the sub-ray paths across a grain edge
+        differ so much that SART's linear form of the integrated beam no longer fits the data
+        (it stalls at epsilon 3.7-4.0 % against 2.4 %) and the 9-voxel grains segment worse."""
         return cls(seed=seed, n_grains=min(n_grains, 5), binning=4, n_angles=96, projection_study=(2, 4),
-                   photon_study=(), syringe_height=16.0, grid_height=17.6, max_iterations=40)
+                   photon_study=(), syringe_height=16.0, grid_height=17.6, max_iterations=40, subrays=1,
+                   scan_subrays=2)
 
     @classmethod
     def from_dict(cls, d: dict) -> "ExperimentConfig":
@@ -238,7 +253,7 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
 
     geometry = sc.thesis_geometry(np.arange(config.n_angles) * 360.0 / config.n_angles, binning=config.binning)
     vg = geometry.vectors()
-    scanner = sc.Scanner(geometry, i0=config.i0, frames=config.frames, voxel_size=h)
+    scanner = sc.Scanner(geometry, i0=config.i0, frames=config.frames, voxel_size=h, subrays=config.scan_subrays)
     study_angles = sorted(set(config.ddpc_angles) | set(np.linspace(0, 180, 8, endpoint=False).tolist()))
     idx_study = _angle_indices(config, study_angles)
     sparse_geom = vg.select(idx_study)
