@@ -99,7 +99,17 @@ interpolates the voxels along each ray, so its projection moves continuously wit
 with it the $y$ error is as small as the others (`ExperimentConfig(method="jacobs")` runs the
 chord model for comparison). The rotation errors are largest for the grains closest to spheres
 or spheroids: these grains are homogeneous, so a rotation about a near-symmetry axis changes
-their projections very little, and small reconstruction errors move it far.
+their projections very little, and small model errors move it far.
+
+One such model error is the sampling of each pixel. A lumped beam samples a pixel at one point,
+so moving a voxelised grain by a fraction of a voxel changes how its edges are sampled, and
+D-DPC explains that change with rotations of the most symmetric grains. The default run
+therefore models each pixel by 2 × 2 sub-rays, in D-DPC (the integrated beam (3.27)) and in
+SART (its linear form, the mean of the sub-ray line integrals), and scans with 4 × 4. On
+scan 3 this brings the rotation errors from 1.0 / 2.8 / 2.0° to within 1° (the quick run
+below keeps the lumped beam: at 0.448 mm voxels a pixel is as wide as a voxel and the linear
+form no longer fits the data). `benchmarks/study_subvoxel_phase.py` measures how the accuracy
+depends on where the translation lands between voxels.
 """),
     code(r"""
 plot_accuracy(results)

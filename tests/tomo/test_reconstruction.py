@@ -74,6 +74,25 @@ def test_discrepancy_stop(phantom):
     assert r.epsilon[-1] <= target < r.epsilon[-2]
 
 
+def test_air_offset_recovers_the_source_intensity():
+    """A scan at 1.05 x the flat field's intensity is offset by -log 1.05 (the scanner's own
+    model of the drift, with Poisson noise and flat/dark fields); 4 air columns on each side
+    give it back.  Sampling error of the median of 8 x 39 air pixels of noise ~1.2e-3:
+    1.25 x 1.2e-3 / sqrt(312) = 8.5e-5; the bound is 5 of them (measured: 1.4e-4 at worst)."""
+    from grainlab.tomo import scanner as sc
+    from grainlab.tomo.reconstruction import air_offset
+    sample = sc.syringe(3, seed=1, diameter=6.0, height=8.0, grain_size=2.5)
+    geo = sc.thesis_geometry(np.linspace(0, 180, 6, endpoint=False), binning=8)
+    scan = sc.Scanner(geo, i0=1e5, frames=10, subrays=1)
+    p = scan.projections(sample, np.random.default_rng(3), intensity=1.05)
+    assert np.std(p[..., :4]) < 2e-3 and float(p.max()) > 0.1     # air at the edges, the sample inside
+    np.testing.assert_allclose(air_offset(p, columns=4), -np.log(1.05), atol=5 * 8.5e-5)
+    with pytest.raises(ValueError, match="columns"):
+        air_offset(p, columns=p.shape[-1])
+    with pytest.raises(ValueError, match="projections"):
+        air_offset(p[0, 0])
+
+
 def test_noise_estimates(rng):
     b = rng.uniform(1.0, 2.0, size=(10, 40, 50))
     sigma = 0.03

@@ -34,7 +34,7 @@ from scipy.spatial.transform import Rotation
 
 from ..io.dem_state import write_json_atomic
 from ..tomo import scanner as sc
-from ..tomo.reconstruction import discrepancy_target, noise_sigma, relative_noise, sart, snr
+from ..tomo.reconstruction import air_offset, discrepancy_target, noise_sigma, relative_noise, sart, snr
 from ..tomo.segmentation import Segmentation, quality, segment
 from ..tomo.volume import Volume
 from .baselines import global_shift, id_track, volume_registration
@@ -72,7 +72,11 @@ class ExperimentConfig:
     a fraction of a voxel then changes how its edges are sampled, a model error that D-DPC
     puts into the rotations of the most symmetric grains (scan 3: 1.0 / 2.8 / 2.0 degrees std
     with 1, 0.73 / 0.84 / 0.69 with 2).  ``scan_subrays`` (default 4): the scanner's sub-rays
-    per pixel side, finer than the model's so that the data do not share its quadrature."""
+    per pixel side, finer than the model's so that the data do not share its quadrature.
+    ``air_columns``: the full scans are levelled on that many detector columns of air on each
+    side before SART (:func:`~grainlab.tomo.reconstruction.air_offset`): scan 3 ran at 1.01
+    times the flat field's intensity, an offset that SART cannot fit (it stalled at epsilon
+    7.2 % without this, against 1.7 % for scan 1)."""
 
     seed: int = 0
     n_grains: int = 15
@@ -98,6 +102,7 @@ class ExperimentConfig:
     max_iterations: int = 60
     subrays: int = 2
     scan_subrays: int = 4
+    air_columns: int = 8
     method: str = "joseph"
     jacobian: str | None = None
     baselines: bool = True
@@ -292,7 +297,8 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
         rec, seg, extra = {}, {}, {}
         t0 = time.perf_counter()
         # SART's system matrix is the D-DPC model at q = 0 (2.38): one method for both
-        r1 = sart(p1, geometry, like, iterations=config.sart_iterations, subsets=config.sart_subsets, target=target,
+        p1_level = p1 - air_offset(p1, config.air_columns)[:, None, None]
+        r1 = sart(p1_level, geometry, like, iterations=config.sart_iterations, subsets=config.sart_subsets, target=target,
                   method=config.method, subrays=config.subrays, progress=progress)
         tick("sart_scan1", t0)
         rec["scan1"] = r1.volume
@@ -303,7 +309,8 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
             p3_full = scanner.projections(state3, _rng(config, 3), intensity=config.scan3_intensity)
             tick("scan_3_full", t0)
             t0 = time.perf_counter()
-            r3 = sart(p3_full, geometry, like, iterations=config.sart_iterations, subsets=config.sart_subsets,
+            p3_level = p3_full - air_offset(p3_full, config.air_columns)[:, None, None]
+            r3 = sart(p3_level, geometry, like, iterations=config.sart_iterations, subsets=config.sart_subsets,
                       target=target, method=config.method, subrays=config.subrays, progress=progress)
             rec["scan3"] = r3.volume
             tick("sart_scan3", t0)

@@ -31,7 +31,7 @@ from .geometry import Geometry
 from .projector import backproject, check_projection_data, check_subrays, project, vector_geometry
 from .volume import Volume
 
-__all__ = ["sart", "SartResult", "snr", "noise_sigma", "relative_noise", "discrepancy_target"]
+__all__ = ["sart", "SartResult", "snr", "noise_sigma", "relative_noise", "discrepancy_target", "air_offset"]
 
 
 @dataclass
@@ -93,6 +93,27 @@ def discrepancy_target(b1, b2, tau: float = 1.05, affine: bool = False) -> float
     if not tau >= 1.0:
         raise ValueError("tau must be >= 1 (stopping below the noise level fits the noise)")
     return tau * relative_noise(b1, b2, affine)
+
+
+def air_offset(projections, columns: int = 8) -> np.ndarray:
+    """Each projection's offset b_k, from the air beside the sample: the median of its
+    ``columns`` outermost detector columns on each side.
+
+    A scan whose source ran at c times the intensity of its flat field has b = -log c in every
+    pixel (the b of (2.42)).  D-DPC fits b itself; SART cannot (the volume is non-negative and
+    the offset lies outside the range of A), so subtract it first:
+    ``p - air_offset(p)[:, None, None]``.  The columns must see only air in every view.
+    """
+    p = float_array("projections", projections)
+    if p.ndim not in (2, 3):
+        raise ValueError(f"projections must be (angles, cols) or (angles, rows, cols), got shape {p.shape}")
+    cols = p.shape[-1]
+    if int(columns) != columns or columns < 1 or 2 * int(columns) >= cols:
+        raise ValueError(f"columns must be a positive integer with 2 x columns < {cols} detector columns, "
+                         f"got {columns!r}")
+    c = int(columns)
+    edge = np.concatenate([p[..., :c], p[..., -c:]], axis=-1)
+    return np.median(edge.reshape(p.shape[0], -1), axis=1)
 
 
 def _subsets(n_angles: int, subsets: int) -> list[np.ndarray]:
