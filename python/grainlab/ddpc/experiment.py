@@ -71,7 +71,7 @@ class ExperimentConfig:
     (2.38).  The lumped beam (1) samples each pixel at one point: moving a voxelised grain by
     a fraction of a voxel then changes how its edges are sampled, a model error that D-DPC
     puts into the rotations of the most symmetric grains (scan 3: 1.0 / 2.8 / 2.0 degrees std
-    with 1, 0.73 / 0.84 / 0.69 with 2).  ``scan_subrays`` (default 4): the scanner's sub-rays
+    with 1, 0.67 / 0.81 / 0.71 with 2).  ``scan_subrays`` (default 4): the scanner's sub-rays
     per pixel side, finer than the model's so that the data do not share its quadrature.
     ``air_columns``: the full scans are levelled on that many detector columns of air on each
     side before SART (:func:`~grainlab.tomo.reconstruction.air_offset`): scan 3 ran at 1.01
