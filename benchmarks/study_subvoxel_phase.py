@@ -20,12 +20,11 @@ import json
 import os
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from grainlab.ddpc.experiment import ExperimentConfig, _angle_indices, _rng, load_reference, measure
+from grainlab.ddpc.experiment import (ExperimentConfig, _angle_indices, _rng, load_reference, measure,
+                                      reconstruction_grid, refer_to_centres, syringe_sample)
 from grainlab.tomo import scanner as sc
 from grainlab.tomo.segmentation import quality
-from grainlab.tomo.volume import Volume
 
 from common import emit  # noqa: E402  (run as a script from benchmarks/)
 
@@ -45,18 +44,17 @@ def main(argv=None) -> int:
         raise SystemExit(f"{args.workdir}/reference.h5 does not belong to its results.json configuration")
     rec, seg, _ = cached
     sigma = res["noise"]["sigma"]
-    sample = sc.syringe(cfg.n_grains, seed=cfg.seed, diameter=cfg.syringe_diameter, height=cfg.syringe_height,
-                        grain_size=cfg.grain_size, texture=cfg.grain_texture)
+    sample = syringe_sample(cfg)
     geometry = sc.thesis_geometry(np.arange(cfg.n_angles) * 360.0 / cfg.n_angles, binning=cfg.binning)
     g4 = geometry.vectors().select(_angle_indices(cfg, cfg.ddpc_angles))
     s1 = seg["scan1"]
     grains = s1.grains(rec["scan1"], with_container=True)
     container = grains.n_grains - 1
-    like_shape = (int(np.ceil(cfg.grid_width / h)), int(np.ceil(cfg.grid_height / h)), int(np.ceil(cfg.grid_width / h)))
-    like = Volume(np.zeros(like_shape, dtype=np.float32), h)
+    like = reconstruction_grid(cfg)
     _, true_labels = sample.voxelise(like.shape, h, like.origin, supersample=1)
     match = quality(s1.labels, np.where(true_labels <= cfg.n_grains, true_labels, 0)).matched - 1
     c_seg = grains.centres[match]
+    true_centres = np.array([g.center for g in sample.grains])
     translations = {"none": (0.0, 0.0, 0.0), "thesis": tuple(cfg.translation), "integer": (12 * h, 0.0, -9 * h),
                     "half": (12.5 * h, 0.0, -9.5 * h), "y_half": (0.0, 0.5 * h, 0.0)}
     scan_subrays = cfg.scan_subrays if args.scan_subrays is None else args.scan_subrays
@@ -64,10 +62,7 @@ def main(argv=None) -> int:
     for name in args.cases.split(","):
         t = translations[name]
         state = sample.rigid_motion(t)
-        truth = sample.grain_motions(state)
-        for i in range(cfg.n_grains):
-            r = Rotation.from_rotvec(truth[i, 3:]).as_matrix()
-            truth[i, :3] += (r - np.eye(3)) @ (c_seg[i] - sample.grains[i].center)
+        truth = refer_to_centres(sample.grain_motions(state), true_centres, c_seg)
         p = scanner.projections(state, _rng(cfg, 3), intensity=cfg.scan3_intensity)
         out = measure(grains, g4, p, sigma, container, cfg.max_iterations, **cfg.ddpc_options)
         err = out.q[match] - truth

@@ -40,7 +40,8 @@ from ..tomo.volume import Volume
 from .baselines import global_shift, id_track, volume_registration
 from .correlate import correlate
 
-__all__ = ["ExperimentConfig", "run_experiment", "load_reference", "measure", "motion_table", "tables_markdown", "THESIS_TABLES"]
+__all__ = ["ExperimentConfig", "run_experiment", "load_reference", "measure", "motion_table", "tables_markdown",
+           "refer_to_centres", "syringe_sample", "reconstruction_grid", "THESIS_TABLES"]
 
 #: Tables 2.3-2.5 of the thesis: mean (std) over the 15 grains.
 THESIS_TABLES = {
@@ -175,6 +176,30 @@ def measure(grains, geometry, projections, sigma: float | None, container: int |
     return second
 
 
+def refer_to_centres(q, from_centres, to_centres) -> np.ndarray:
+    """Rigid motions q (grains, 6) about ``from_centres`` re-expressed about ``to_centres``:
+    x' = R (x - c) + c + u gives u' = u + (R - I)(c' - c), rotations unchanged."""
+    q = np.array(q, dtype=np.float64)
+    r = Rotation.from_rotvec(q[:, 3:]).as_matrix()
+    d = np.asarray(to_centres, dtype=np.float64) - np.asarray(from_centres, dtype=np.float64)
+    q[:, :3] += np.einsum("gij,gj->gi", r - np.eye(3), d)
+    return q
+
+
+def syringe_sample(config: ExperimentConfig):
+    """The configuration's synthetic sample (:func:`grainlab.tomo.scanner.syringe`)."""
+    return sc.syringe(config.n_grains, seed=config.seed, diameter=config.syringe_diameter,
+                      height=config.syringe_height, grain_size=config.grain_size, texture=config.grain_texture)
+
+
+def reconstruction_grid(config: ExperimentConfig) -> Volume:
+    """An empty volume on the reconstruction grid (float32, ``config.voxel_size`` voxels)."""
+    h = config.voxel_size
+    n_x = int(np.ceil(config.grid_width / h))
+    n_y = int(np.ceil(config.grid_height / h))
+    return Volume(np.zeros((n_x, n_y, n_x), dtype=np.float32), h)
+
+
 def _rng(config: ExperimentConfig, stream: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(config.seed), 2008, int(stream)]))
 
@@ -244,8 +269,7 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
 
     # -- the sample and its states ------------------------------------------------------------
     t0 = time.perf_counter()
-    sample = sc.syringe(config.n_grains, seed=config.seed, diameter=config.syringe_diameter,
-                        height=config.syringe_height, grain_size=config.grain_size, texture=config.grain_texture)
+    sample = syringe_sample(config)
     state3 = sample.rigid_motion(config.translation)
     rot_rng = _rng(config, 99)
     axes = Rotation.random(config.n_grains, random_state=rot_rng.integers(2**31)).as_rotvec()
@@ -265,9 +289,7 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
     sparse_scanner = dataclasses.replace(scanner, geometry=sparse_geom)
     pos = {a: k for k, a in enumerate(study_angles)}
 
-    n_x = int(np.ceil(config.grid_width / h))
-    n_y = int(np.ceil(config.grid_height / h))
-    like = Volume(np.zeros((n_x, n_y, n_x), dtype=np.float32), h)
+    like = reconstruction_grid(config)
 
     ref_path = None if workdir is None else os.path.join(workdir, "reference.h5")
     cached = load_reference(ref_path, config) if ref_path and os.path.exists(ref_path) else None
@@ -348,10 +370,9 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
              "scan4": sample.grain_motions(state4)}
     # the truth about the measured centres of mass: x' = R (x - c) + c + u  ->  u' = u + (R - I)(c_seg - c)
     c_seg = grains.centres[match]
+    true_centres = np.array([g.center for g in sample.grains])
     for name in ("scan3", "scan4"):
-        for i in range(config.n_grains):
-            r = Rotation.from_rotvec(truth[name][i, 3:]).as_matrix()
-            truth[name][i, :3] += (r - np.eye(3)) @ (c_seg[i] - sample.grains[i].center)
+        truth[name] = refer_to_centres(truth[name], true_centres, c_seg)
     t0 = time.perf_counter()
     p3 = sparse_scanner.projections(state3, _rng(config, 3), intensity=config.scan3_intensity)
     p4 = sparse_scanner.projections(state4, _rng(config, 4), intensity=config.scan3_intensity)
@@ -415,11 +436,8 @@ def run_experiment(config: ExperimentConfig = ExperimentConfig(), workdir=None, 
         t0 = time.perf_counter()
         reg = volume_registration(rec["scan1"], s1.labels, rec["scan3"], search_voxels=3, guess="global")
         tick("dv_dic", t0)
-        q_reg = reg.q[match].copy()
         # the registration turns each grain about its own centre: refer its u to c_seg as the truth
-        for i in range(config.n_grains):
-            r = Rotation.from_rotvec(q_reg[i, 3:]).as_matrix()
-            q_reg[i, :3] += (r - np.eye(3)) @ (c_seg[i] - reg.centres[match[i]])
+        q_reg = refer_to_centres(reg.q[match], reg.centres[match], c_seg)
         good = reg.residual[match] < 0.05
         out["baselines"] = {
             "idtrack": {"table": motion_table(u_it[paired], h) if paired.any() else None, "paired": int(paired.sum()),

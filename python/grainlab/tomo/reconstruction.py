@@ -203,18 +203,24 @@ def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int =
 
     parts = _subsets(vg.n_angles, int(subsets))
     geoms = [vg.select(idx) for idx in parts]
-    ones = Volume(np.ones(grid.shape, dtype=dtype), grid.voxel_size, grid.origin)
+    def forward(xx, g):
+        """A x on the angles of g: the linear (beam="mean") form of the pixel model."""
+        return project(Volume(xx, grid.voxel_size, grid.origin), g, method, subrays, beam="mean")
+
+    def adjoint(y, g):
+        return backproject(y, g, grid, method, subrays).data
+
     w_inv, v_inv = [], []
     for g in geoms:
-        w = project(ones, g, method, subrays, beam="mean")
+        w = forward(np.ones(grid.shape, dtype=dtype), g)
         w_inv.append(np.where(w > 0, 1.0 / np.where(w > 0, w, 1), 0).astype(dtype))
-        v = backproject(np.ones(g.projection_shape, dtype=dtype), g, grid, method, subrays).data
+        v = adjoint(np.ones(g.projection_shape, dtype=dtype), g)
         v_inv.append(np.where(v > 0, 1.0 / np.where(v > 0, v, 1), 0).astype(dtype))
 
     def reprojection(xx):
         """A x over all angles and epsilon (2.39).  The next pass's first subset takes its rows
         of A x from here: each pixel is computed alone, so they equal that subset's projection."""
-        ax = project(Volume(xx, grid.voxel_size, grid.origin), vg, method, subrays, beam="mean")
+        ax = forward(xx, vg)
         return ax, float(np.linalg.norm(ax.astype(np.float64) - b) / norm_b)
 
     fingerprint = f"{vg.projection_shape}|{grid.shape}|{subsets}|{relaxation}|{nonnegative}|{method}|{subrays}|" \
@@ -238,10 +244,9 @@ def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int =
     else:
         while it < int(iterations):
             for k, (g, idx, wi, vi) in enumerate(zip(geoms, parts, w_inv, v_inv)):
-                ax_sub = ax[idx] if k == 0 else project(Volume(x, grid.voxel_size, grid.origin), g, method, subrays,
-                                                        beam="mean")
+                ax_sub = ax[idx] if k == 0 else forward(x, g)
                 r = b[idx] - ax_sub
-                x += (relaxation * vi) * backproject(r * wi, g, grid, method, subrays).data
+                x += (relaxation * vi) * adjoint(r * wi, g)
                 if nonnegative:
                     np.maximum(x, 0, out=x)
             it += 1

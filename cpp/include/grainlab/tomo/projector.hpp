@@ -158,12 +158,7 @@ void backproject_volume(const T* sino, const VoxelGrid<D>& grid, const DetectorG
         for (index_t j = j0; j < j1; ++j) {
           const double y = static_cast<double>(sino[(a * geo.rows + i) * geo.cols + j]);
           if (y == 0.0) continue;
-          if (n_sub == 1) {
-            policy.value = y;
-            walk(row.ray(static_cast<double>(j)), padded, policy);
-            continue;
-          }
-          policy.value = y / n_sub;
+          policy.value = y / n_sub;  // exact for the lumped beam (n_sub = 1, subray = pixel centre)
           for (int s = 0; s < n_sub; ++s) walk(subray<D>(row, j, s, subrays), padded, policy);
         }
       });
