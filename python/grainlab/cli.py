@@ -171,7 +171,15 @@ def _oedometer_report(args) -> int:
     if not os.path.exists(os.path.join(args.dir, "campaign.json")):
         print(f"grainlab oedometer report: {args.dir} holds no campaign (no campaign.json)", file=sys.stderr)
         return 2
-    out = write_report(args.dir, args.output, moduli=args.moduli)
+    missing = [d for d in args.more if not os.path.isdir(os.path.join(d, "preparations"))]
+    if missing:
+        print(f"grainlab oedometer report: no preparations/ folder in {', '.join(missing)}", file=sys.stderr)
+        return 2
+    try:
+        out = write_report(args.dir, args.output, moduli=args.moduli, more_preparations=args.more)
+    except ValueError as err:          # a sample present in two folders
+        print(f"grainlab oedometer report: {err}", file=sys.stderr)
+        return 2
     if out["table"]:
         print(table_markdown(out["table"]))
     print(json.dumps({"files": out["files"]}))
@@ -247,6 +255,9 @@ def main(argv=None) -> int:
     r.add_argument("--output", default=None, help="report folder (default DIR/report)")
     r.add_argument("--moduli", action="store_true",
                    help="also the elastic moduli (5.7) of every recorded state (Figs. 4.14, 4.23, 5.1, 5.5, 5.6)")
+    r.add_argument("--with", dest="more", action="append", default=[], metavar="DIR",
+                   help="pool the preparation summaries (DIR/preparations/*.json) of another campaign or "
+                        "results folder into Table 4.1 (repeatable)")
     r.set_defaults(func=_oedometer_report)
     args = parser.parse_args(argv)
     return args.func(args)

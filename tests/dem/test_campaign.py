@@ -17,7 +17,7 @@ import pytest
 from grainlab.dem import Simulation
 from grainlab.dem.campaign import Campaign, CampaignError
 from grainlab.dem.oedometer import ProgramError, read_run, run_program
-from grainlab.dem.report import table_4_1, write_report
+from grainlab.dem.report import table_4_1, three_contact_rattlers, write_report
 
 from .conftest import SMALL_N
 
@@ -89,6 +89,29 @@ def test_the_report_tables_the_preparations(campaign, tmp_path):
     assert {"table_4_1.md", "fig_4_2_solid_fraction_cycle-31p62kPa.png", "fig_4_6_K0_cycle-31p62kPa.png",
             "fig_4_21_cycle_K0_cycle-31p62kPa.png", "fig_4_1_z_of_gap.png"} <= names
     assert all((tmp_path / "report" / n).stat().st_size > 0 for n in names)
+
+
+def test_the_table_pools_json_summaries_of_other_folders(campaign, tmp_path):
+    """A results folder of JSON summaries alone (no state files: what a session commits)
+    adds samples; the stored 3-contact columns equal those recomputed from the state file."""
+    c, _, _ = campaign
+    source = c.directory / "preparations" / f"DHi_n{SMALL_N}_s0.json"
+    info = json.loads(source.read_text())
+    recomputed = three_contact_rattlers(source.with_suffix(".h5"))
+    assert all(info["measures"][k] == v for k, v in recomputed.items())
+    other = tmp_path / "elsewhere" / "preparations"
+    other.mkdir(parents=True)
+    info["seed"], info["measures"]["Phi"] = 1, info["measures"]["Phi"] + 0.002
+    (other / f"DHi_n{SMALL_N}_s1.json").write_text(json.dumps(info))
+    rows = {r["state"]: r for r in table_4_1(c.directory, other.parent)}
+    base = json.loads(source.read_text())["measures"]["Phi"]
+    assert rows["DHi"]["samples"] == 2 and rows["DLo"]["samples"] == 1
+    assert rows["DHi"]["Phi"] == pytest.approx(base + 0.001, abs=1e-15)
+    assert rows["DHi"]["Phi_std"] == pytest.approx(0.002 / np.sqrt(2), rel=1e-12)
+    info["seed"] = 0
+    (other / f"DHi_n{SMALL_N}_s1.json").write_text(json.dumps(info))
+    with pytest.raises(ValueError, match="same sample"):
+        table_4_1(c.directory, other.parent)
 
 
 def test_an_interrupted_run_is_resumed_by_the_next_call(campaign):

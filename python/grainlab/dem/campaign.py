@@ -74,6 +74,7 @@ def prepare_task(directory: str, state: str, n: int, seed: int, options: dict, t
     files a DLi/DLo preparation starts from."""
     from .measures import internal_state
     from .protocols import prepare
+    from .report import three_contact_rattlers
 
     _limit_threads(threads)
     prep_dir = Path(directory) / "preparations"
@@ -95,7 +96,7 @@ def prepare_task(directory: str, state: str, n: int, seed: int, options: dict, t
     measures = {"Phi": st.solid_fraction, "z": st.coordination, "z_star": st.coordination_star,
                 "x0": st.rattler_fraction, "K0": st.K0, "c2": st.c2, "f2": st.f2, "f2_first_order": st.f2_first_order,
                 "K0_estimate": st.K0_estimate, "K0_estimate_first_order": st.K0_estimate_first_order,
-                "sigma1": float(st.stress[0, 0])}
+                "sigma1": float(st.stress[0, 0]), **three_contact_rattlers(sim)}
     sim.save(final, overwrite=True)
     write_json_atomic(info_file, {"state": state, "n": n, "seed": seed, "options": options, "stages": prep.stages,
                             "steps": prep.steps, "wall_time": prep.wall_time,

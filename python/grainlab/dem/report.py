@@ -22,17 +22,20 @@ TOLERANCES = {"Phi": 0.004, "z": 0.15, "x0": 0.02, "K0": 0.05}
 _COLUMNS = ("Phi", "z", "z_star", "x0", "K0")
 
 
-def _preparations(directory: Path) -> dict:
+def _preparations(directories) -> dict:
+    """state -> the preparation summaries (``preparations/*.json``) of one or more folders."""
     out = {}
-    for f in sorted((directory / "preparations").glob("*.json")):
-        info = json.loads(f.read_text())
-        info["measures"].update(_three_contact_rattlers(f.with_suffix(".h5")))
-        out.setdefault(info["state"], []).append(info)
+    for directory in directories:
+        for f in sorted((Path(directory) / "preparations").glob("*.json")):
+            info = json.loads(f.read_text())
+            if "x0_3" not in info["measures"]:           # a summary written before they were stored
+                info["measures"].update(three_contact_rattlers(f.with_suffix(".h5")))
+            out.setdefault(info["state"], []).append(info)
     return out
 
 
-def _three_contact_rattlers(path: Path) -> dict:
-    """z, z*, x0 with grains of fewer than 3 contacts counted as rattlers in frictional states
+def three_contact_rattlers(source) -> dict:
+    """``source`` (a Simulation, or the path of a saved one): z, z*, x0 with grains of fewer than 3 contacts counted as rattlers in frictional states
     (4 in frictionless ones, as always).  Our default (fewer than 2) is the one that matches
     "carrying no force": a frictional grain with 2 nearly opposite contacts does carry force
     (measured: a median 0.23 <F_N> in DLo); the thesis's x0 of 10 % in the L states is met by
@@ -40,7 +43,7 @@ def _three_contact_rattlers(path: Path) -> dict:
     from .network import contact_network, find_rattlers
     from .simulation import Simulation
 
-    sim = Simulation.load(path)
+    sim = source if isinstance(source, Simulation) else Simulation.load(source)
     net = contact_network(sim)
     rattler = find_rattlers(net, 4 if sim.friction == 0 else 3)
     kept = net.subset(~rattler[net.i] & ~rattler[net.j])
@@ -48,10 +51,18 @@ def _three_contact_rattlers(path: Path) -> dict:
             "z_star_3": 2.0 * kept.size / max(1, int(np.sum(~rattler)))}
 
 
-def table_4_1(directory) -> list[dict]:
+def table_4_1(directory, *more) -> list[dict]:
     """One row per prepared state: mean, std (over samples) and thesis value of each column,
-    the number of samples, N, and whether each mean lies within :data:`TOLERANCES`."""
-    preps = _preparations(Path(directory))
+    the number of samples, N, and whether each mean lies within :data:`TOLERANCES`.
+
+    ``more``: further folders whose ``preparations/*.json`` join the samples, e.g. the
+    summaries of campaigns run on other machines or in other sessions (the JSON files alone
+    suffice: they hold every column).  A sample (state, N, seed) found twice is an error."""
+    preps = _preparations([directory, *more])
+    for state, infos in preps.items():
+        keys = [(i["n"], i["seed"]) for i in infos]
+        if len(set(keys)) != len(keys):
+            raise ValueError(f"{state}: the same sample (N, seed) appears in more than one folder")
     rows = []
     for state in STATES:
         infos = preps.get(state)
@@ -192,7 +203,7 @@ def _moduli_curves(moduli: dict, program: str) -> dict:
     return out
 
 
-def write_report(directory, output=None, moduli: bool = False) -> dict:
+def write_report(directory, output=None, moduli: bool = False, more_preparations=()) -> dict:
     """Tables and figures of the campaign in ``directory`` into ``output`` (default
     ``directory/report``); with ``moduli`` also the elastic moduli of every recorded state
     (Figs. 4.14, 4.23, 5.1, 5.5, 5.6; cached in ``directory/moduli.json``).
@@ -203,7 +214,7 @@ def write_report(directory, output=None, moduli: bool = False) -> dict:
     out = Path(output) if output is not None else directory / "report"
     out.mkdir(parents=True, exist_ok=True)
     files = []
-    rows = table_4_1(directory)
+    rows = table_4_1(directory, *more_preparations)
     if rows:
         (out / "table_4_1.md").write_text(table_markdown(rows))
         (out / "table_4_1.json").write_text(json.dumps(rows, indent=1))
