@@ -146,11 +146,12 @@ class _Stages:
         return sim
 
 
-def _compress(mode, stress, inertial_number, max_steps):
+def _compress(mode, stress, inertial_number, max_steps, cell_mass_fraction):
     def stage(sim: Simulation):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)    # judged below, with the stage's name
-            report = sim.compress(stress, mode, inertial_number=inertial_number, max_steps=max_steps)
+            report = sim.compress(stress, mode, inertial_number=inertial_number, max_steps=max_steps,
+                                  cell_mass=cell_mass_fraction * float(sim.masses.sum()))
         if not report.converged:
             raise PreparationError(f"{mode} compression to {stress:.4g} Pa: {report}; raise max_steps "
                                    "(the finished stages and the checkpoint are kept for a resume)")
@@ -197,7 +198,8 @@ def _check_size(n, oedometric_from_gas: bool, gas_fraction: float, dense_fractio
 
 def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, inertial_number: float = 1e-3,
             material: Material = GLASS, d1: float = 1e-3, gas_fraction: float = 0.45, dilation: float = 1.001,
-            mixing_free_times: float = 20.0, max_steps: int | None = 20_000_000, workdir=None,
+            mixing_free_times: float = 20.0, cell_mass_fraction: float = 1e-3,
+            max_steps: int | None = 20_000_000, workdir=None,
             checkpoint_every: int = 50_000, progress: bool | None = None) -> Preparation:
     """Prepare initial state ``state`` (one of :data:`STATES`) of ``n`` grains (sec. 4.3).
 
@@ -211,6 +213,16 @@ def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, in
     d1, gas_fraction : D1 and the solid fraction of the gas (0.45).
     dilation : the factor on all coordinates that opens the DHi contacts for DLi/DLo (1.001).
     mixing_free_times : length of the DLi mixing, in Enskog mean free times (:func:`agitate`).
+    cell_mass_fraction : the mass M of each stress-controlled cell length (:meth:`Simulation.compress`)
+        as a fraction of the grains' total mass.  The cell's damping is critical for the Voigt
+        stiffness of the contacts, c = 2 sqrt(M k_V); the stress errors a nearly isostatic
+        pack corrects at the end, deviatoric ones above all, meet a much softer response, so
+        the cell moves at ~ A (sigma - target) / c and a heavy cell makes those last steps
+        crawl.  With 1e-3 the cell is still slow beside the contacts (its period, 2 pi
+        sqrt(M / k_V), is > 30 time steps down to N = 300) and the rate stays capped by
+        ``inertial_number``.  Measured on DHi, N = 1000 (seed 0): 1.0 gives 1.7 M steps
+        (Phi 0.6380), 1e-2 1.42 M (0.6382), 1e-3 0.77 M (0.6357; seed 1: 0.70 M, 0.6370);
+        the earlier campaign's three seeds at 1.0 had Phi 0.6356 +- 0.0016.
     max_steps : budget of each compression stage; a stage not in equilibrium by then raises
         :class:`PreparationError` (with a workdir the checkpoint is kept: raise it and resume).
     workdir : directory for stage results and checkpoints (resume; see the module doc).
@@ -219,6 +231,8 @@ def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, in
     _validate(n, seed, stress, inertial_number, gas_fraction, material)
     if not (1.0 < dilation < 1.1):
         raise ValueError(f"dilation must be in (1, 1.1), got {dilation!r}")
+    if not (0.0 < cell_mass_fraction <= 10.0):
+        raise ValueError(f"cell_mass_fraction must be in (0, 10], got {cell_mass_fraction!r}")
     _check_size(n, oedometric_from_gas=state in ("DHo", "LLo"), gas_fraction=gas_fraction)
     runner = _Stages(workdir, checkpoint_every, progress)
     frictionless = material.replace(mu=0.0)
@@ -228,13 +242,13 @@ def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, in
 
     if state.startswith("L"):
         sim = runner.run("gas", _gas_stage(n, seed, gas_fraction, d1, production, progress), None)
-        sim = runner.run(f"{mode}_mu{production.mu:g}", _compress(mode, stress, inertial_number, max_steps), sim)
+        sim = runner.run(f"{mode}_mu{production.mu:g}", _compress(mode, stress, inertial_number, max_steps, cell_mass_fraction), sim)
         return Preparation(state, sim, runner.log)
 
     # D states start from a frictionless compression (DHo oedometric, all others isotropic)
     first = "oedometric" if state == "DHo" else "isotropic"
     sim = runner.run("gas", _gas_stage(n, seed, gas_fraction, d1, frictionless, progress), None)
-    sim = runner.run(f"{first}_mu0", _compress(first, stress, inertial_number, max_steps), sim)
+    sim = runner.run(f"{first}_mu0", _compress(first, stress, inertial_number, max_steps, cell_mass_fraction), sim)
     if state in ("DHi", "DHo"):
         return Preparation(state, sim, runner.log)
 
@@ -248,7 +262,7 @@ def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, in
         return Simulation(opened, production, progress=progress), None
 
     sim = runner.run("dilated_mixed" if state == "DLi" else "dilated", dilate, sim)
-    sim = runner.run(f"{mode}_mu{production.mu:g}", _compress(mode, stress, inertial_number, max_steps), sim)
+    sim = runner.run(f"{mode}_mu{production.mu:g}", _compress(mode, stress, inertial_number, max_steps, cell_mass_fraction), sim)
     return Preparation(state, sim, runner.log)
 
 
