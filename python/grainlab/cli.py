@@ -150,7 +150,8 @@ def _oedometer_run(args) -> int:
 
     try:
         prep = {} if args.inertial_number is None else {"inertial_number": args.inertial_number}
-        campaign = Campaign(args.dir, args.states, args.samples, args.n, args.programs, preparation=prep)
+        programs = [] if args.programs.strip().lower() in ("", "none") else args.programs
+        campaign = Campaign(args.dir, args.states, args.samples, args.n, programs, preparation=prep)
     except ValueError as err:
         print(f"grainlab oedometer run: {err}", file=sys.stderr)
         return 2
@@ -242,7 +243,8 @@ def main(argv=None) -> int:
     r.add_argument("--samples", type=int, default=3, help="samples (seeds 0..K-1) per state (default 3)")
     r.add_argument("--n", type=int, default=4000, help="grains per sample (default 4000)")
     r.add_argument("--programs", default="cycle",
-                   help="comma-separated loading programs: loading, cycle, cycle:316.2kPa, repeat:316.2kPa:3 ...")
+                   help="comma-separated loading programs: loading, cycle, cycle:316.2kPa, repeat:316.2kPa:3 ...; "
+                        "none: only prepare the initial states (Table 4.1)")
     r.add_argument("--dir", default="oedometer-campaign", help="campaign directory (default oedometer-campaign)")
     r.add_argument("--scheduler", default=None, help="dask scheduler address (default: a LocalCluster)")
     r.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes (default: cores)")

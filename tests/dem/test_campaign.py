@@ -114,6 +114,26 @@ def test_the_table_pools_json_summaries_of_other_folders(campaign, tmp_path):
         table_4_1(c.directory, other.parent)
 
 
+def test_a_campaign_without_programs_prepares_the_states(dhi_workdir, tmp_path):
+    """programs=[] (CLI --programs none): the preparations and their Table 4.1 summaries only."""
+    from distributed import Client, LocalCluster
+
+    shutil.copytree(dhi_workdir[0], tmp_path / "preparations" / f"DHi_n{SMALL_N}_s0.work")
+    c = Campaign(tmp_path, "DHi", 1, SMALL_N, programs=[])
+    log = []
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
+            Client(cluster) as client:
+        assert c.run(client=client, progress=False, log=log.append) == []
+        again = []
+        c.run(client=client, progress=False, log=again.append)
+    assert "1 preparations to run" in log[0] and log[-1] == f"prepared DHi_n{SMALL_N}_s0 (preparation)"
+    assert "0 preparations to run" in again[0] and len(again) == 1
+    expected = dhi_workdir[1].simulation
+    np.testing.assert_array_equal(Simulation.load(c.preparation_file("DHi", 0)).positions, expected.positions)
+    assert [r["state"] for r in table_4_1(tmp_path)] == ["DHi"]
+    assert not any((tmp_path / "runs").iterdir())
+
+
 def test_an_interrupted_run_is_resumed_by_the_next_call(campaign):
     c, _, _ = campaign
     run = next(r for r in c.runs() if r.state == "DHi")

@@ -230,10 +230,14 @@ class Campaign:
         for sub in ("preparations", "runs"):
             (self.directory / sub).mkdir(parents=True, exist_ok=True)
         todo = [r for r in self.runs() if not self.run_file(r).exists()]
+        # without loading programs a campaign prepares its initial states (Table 4.1 alone)
+        prepare_only = [] if self.programs else [
+            (s, seed) for s in self.states for seed in self.seeds
+            if not (self.preparation_file(s, seed).exists() and self.preparation_file(s, seed).with_suffix(".json").exists())]
         if log:
             log(f"campaign {self.directory}: {len(self.runs())} runs, {len(self.runs()) - len(todo)} finished, "
-                f"{len(todo)} to run")
-        if not todo:
+                f"{len(todo)} to run" + (f"; {len(prepare_only)} preparations to run" if not self.programs else ""))
+        if not todo and not prepare_only:
             return self.index()
         cluster = None
         own_client = client is None
@@ -267,12 +271,15 @@ class Campaign:
                 prep_future(r.state, r.seed)
             futures = [client.submit(_run_after, prep_future(r.state, r.seed), directory, asdict(r), threads_per_worker,
                                      key=f"run-{r.name}", pure=False) for r in todo]
+            names = {f.key: r.name for f, r in zip(futures, todo)}
+            for state, seed in prepare_only:
+                futures.append(prep_future(state, seed))
+                names[futures[-1].key] = f"{state}_n{self.n}_s{seed} (preparation)"
             bar = None
             if progress:
                 from tqdm.auto import tqdm
                 bar = tqdm(total=len(futures), unit="run", desc="oedometer campaign")
             failed = []
-            names = {f.key: r.name for f, r in zip(futures, todo)}
             for fut in as_completed(futures):
                 try:
                     entry = fut.result()
@@ -284,6 +291,10 @@ class Campaign:
                 finally:
                     if bar is not None:
                         bar.update(1)
+                if isinstance(entry, str):        # a preparation-only task: its files are the record
+                    if log:
+                        log(f"prepared {names[fut.key]}")
+                    continue
                 self._update_index(entry)
                 if log:
                     wall = "" if entry["wall_time"] is None else f" in {entry['wall_time']:.0f} s"
@@ -291,7 +302,7 @@ class Campaign:
             if bar is not None:
                 bar.close()
             if failed:
-                raise CampaignError(f"{len(failed)} of {len(todo)} runs failed (their checkpoints are kept; fix and "
+                raise CampaignError(f"{len(failed)} of {len(futures)} tasks failed (their checkpoints are kept; fix and "
                                     "run again to resume them):\n" + "\n".join(failed))
         finally:
             if own_client:
