@@ -218,9 +218,10 @@ def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, in
         stiffness of the contacts, c = 2 sqrt(M k_V); the stress errors a nearly isostatic
         pack corrects at the end, deviatoric ones above all, meet a much softer response, so
         the cell moves at ~ A (sigma - target) / c and a heavy cell makes those last steps
-        crawl.  With 1e-3 the cell is still slow beside the contacts (its period, 2 pi
-        sqrt(M / k_V), is > 30 time steps down to N = 300) and the rate stays capped by
-        ``inertial_number``.  Measured on DHi, N = 1000 (seed 0): 1.0 gives 1.7 M steps
+        crawl.  With 1e-3 the cell's period, 2 pi sqrt(M / k_V), is about that of a contact:
+        59 time steps on the N = 4000 DHi, 25 at N = 300 (it scales as N^(1/3)), 12 at
+        N = 30; the cell update is semi-implicit in its damping and stable for omega dt < 2
+        (here <= 0.55), and the strain rate stays capped by ``inertial_number``.  Measured on DHi, N = 1000 (seed 0): 1.0 gives 1.7 M steps
         (Phi 0.6380), 1e-2 1.42 M (0.6382), 1e-3 0.77 M (0.6357; seed 1: 0.70 M, 0.6370);
         the earlier campaign's three seeds at 1.0 had Phi 0.6356 +- 0.0016.
     max_steps : budget of each compression stage; a stage not in equilibrium by then raises
