@@ -250,50 +250,80 @@ class Campaign:
                 client = Client(cluster)
         directory = str(self.directory.resolve())
         try:
-            prep = {}
+            # Jobs in order: every preparation before any loading program (Table 4.1 first), in
+            # the thesis's order of states and then seeds.  A job is handed to dask only when a
+            # worker thread is free: dask pre-assigns ready tasks (two per single-threaded worker)
+            # and does not move a task queued behind an hour-long one (seen: LLi waited behind LLo
+            # for 30 min at N = 4000 while the other worker idled).
+            jobs = {}                  # key -> {"deps": [keys], "call": fn(dep results) -> future, "name"}
 
-            def prep_future(state, seed):
-                key = (state, seed)
-                if key not in prep:
-                    basis = None
-                    deps = []
+            def add_preparation(state, seed):
+                key = ("prepare", state, seed)
+                if key not in jobs:
+                    deps, basis = [], None
                     if state in ("DLi", "DLo"):
-                        deps = [prep_future("DHi", seed)]
+                        deps = [add_preparation("DHi", seed)]
                         basis = str(self.preparation_file("DHi", seed).resolve().with_suffix(""))
-                    prep[key] = client.submit(
-                        _after, prepare_task, deps, directory, state, self.n, seed, self.preparation,
-                        threads_per_worker, basis, key=f"prepare-{state}-n{self.n}-s{seed}", pure=False, priority=10)
-                return prep[key]
+                    jobs[key] = {"deps": deps, "name": f"{state}_n{self.n}_s{seed} (preparation)",
+                                 "call": lambda _, state=state, seed=seed, basis=basis: client.submit(
+                                     prepare_task, directory, state, self.n, seed, self.preparation,
+                                     threads_per_worker, basis, key=f"prepare-{state}-n{self.n}-s{seed}", pure=False)}
+                return key
 
-            # every preparation before any loading program (Table 4.1 first), each in the
-            # thesis's order of states and then seeds
             for r in todo:
-                prep_future(r.state, r.seed)
-            futures = [client.submit(_run_after, prep_future(r.state, r.seed), directory, asdict(r), threads_per_worker,
-                                     key=f"run-{r.name}", pure=False) for r in todo]
-            names = {f.key: r.name for f, r in zip(futures, todo)}
+                add_preparation(r.state, r.seed)
             for state, seed in prepare_only:
-                futures.append(prep_future(state, seed))
-                names[futures[-1].key] = f"{state}_n{self.n}_s{seed} (preparation)"
+                jobs[add_preparation(state, seed)]["report"] = True
+            for r in todo:
+                jobs[("run", r.name)] = {
+                    "deps": [add_preparation(r.state, r.seed)], "name": r.name, "report": True,
+                    "call": lambda results, r=r: client.submit(program_task, directory, results[0], asdict(r),
+                                                             threads_per_worker, key=f"run-{r.name}", pure=False)}
+            reported = [k for k, j in jobs.items() if j.get("report")]
             bar = None
             if progress:
                 from tqdm.auto import tqdm
-                bar = tqdm(total=len(futures), unit="run", desc="oedometer campaign")
-            failed = []
-            for fut in as_completed(futures):
+                bar = tqdm(total=len(reported), unit="run", desc="oedometer campaign")
+            slots = max(1, sum(client.nthreads().values()))
+            waiting, results, running, failed = list(jobs), {}, {}, []
+            pool = as_completed()
+            while waiting or running:
+                for key in list(waiting):
+                    if len(running) >= slots:
+                        break
+                    deps = jobs[key]["deps"]
+                    if any(d == k for d in deps for k, _ in failed):
+                        waiting.remove(key)
+                        failed.append((key, f"{jobs[key]['name']}: not run, its preparation failed"))
+                        if key in reported and bar is not None:
+                            bar.update(1)
+                        continue
+                    if all(d in results for d in deps):
+                        waiting.remove(key)
+                        fut = jobs[key]["call"]([results[d] for d in deps])
+                        running[fut.key] = key
+                        pool.add(fut)
+                if not running:
+                    break
+                fut = next(pool)
+                key = running.pop(fut.key)
+                job = jobs[key]
                 try:
-                    entry = fut.result()
+                    results[key] = entry = fut.result()
                 except Exception as err:      # one failed run does not stop the others
-                    failed.append(f"{names[fut.key]}: {type(err).__name__}: {err}")
+                    failed.append((key, f"{job['name']}: {type(err).__name__}: {err}"))
                     if log:
-                        log(f"FAILED {failed[-1]}")
-                    continue
-                finally:
-                    if bar is not None:
+                        log(f"FAILED {failed[-1][1]}")
+                    if key in reported and bar is not None:
                         bar.update(1)
-                if isinstance(entry, str):        # a preparation-only task: its files are the record
+                    continue
+                if key not in reported:
+                    continue
+                if bar is not None:
+                    bar.update(1)
+                if key[0] == "prepare":        # a preparation-only task: its files are the record
                     if log:
-                        log(f"prepared {names[fut.key]}")
+                        log(f"prepared {job['name']}")
                     continue
                 self._update_index(entry)
                 if log:
@@ -302,20 +332,11 @@ class Campaign:
             if bar is not None:
                 bar.close()
             if failed:
-                raise CampaignError(f"{len(failed)} of {len(futures)} tasks failed (their checkpoints are kept; fix and "
-                                    "run again to resume them):\n" + "\n".join(failed))
+                raise CampaignError(f"{len(failed)} of {len(jobs)} tasks failed (their checkpoints are kept; fix and "
+                                    "run again to resume them):\n" + "\n".join(m for _, m in failed))
         finally:
             if own_client:
                 client.close()
                 if cluster is not None:
                     cluster.close()
         return self.index()
-
-
-def _after(fn, deps, *args):
-    """Call ``fn(*args)`` once the futures in ``deps`` (passed as their results) are done."""
-    return fn(*args)
-
-
-def _run_after(prepared: str, directory: str, spec: dict, threads):
-    return program_task(directory, prepared, spec, threads)
