@@ -179,6 +179,11 @@ class Campaign:
     def preparation_file(self, state: str, seed: int) -> Path:
         return self.directory / "preparations" / f"{state}_n{self.n}_s{seed}.h5"
 
+    def prepared(self, state: str, seed: int) -> bool:
+        """Whether that preparation is finished (its state file and its JSON summary exist)."""
+        final = self.preparation_file(state, seed)
+        return final.exists() and final.with_suffix(".json").exists()
+
     def status(self) -> dict:
         """name -> "finished" | "interrupted" (a workdir with records or a checkpoint) | "pending"."""
         out = {}
@@ -232,8 +237,7 @@ class Campaign:
         todo = [r for r in self.runs() if not self.run_file(r).exists()]
         # without loading programs a campaign prepares its initial states (Table 4.1 alone)
         prepare_only = [] if self.programs else [
-            (s, seed) for s in self.states for seed in self.seeds
-            if not (self.preparation_file(s, seed).exists() and self.preparation_file(s, seed).with_suffix(".json").exists())]
+            (s, seed) for s in self.states for seed in self.seeds if not self.prepared(s, seed)]
         if log:
             log(f"campaign {self.directory}: {len(self.runs())} runs, {len(self.runs()) - len(todo)} finished, "
                 f"{len(todo)} to run" + (f"; {len(prepare_only)} preparations to run" if not self.programs else ""))
@@ -279,26 +283,30 @@ class Campaign:
                     "deps": [add_preparation(r.state, r.seed)], "name": r.name, "report": True,
                     "call": lambda results, r=r: client.submit(program_task, directory, results[0], asdict(r),
                                                              threads_per_worker, key=f"run-{r.name}", pure=False)}
-            reported = [k for k, j in jobs.items() if j.get("report")]
+            reported = {k for k, j in jobs.items() if j.get("report")}
             bar = None
             if progress:
                 from tqdm.auto import tqdm
                 bar = tqdm(total=len(reported), unit="run", desc="oedometer campaign")
             slots = max(1, sum(client.nthreads().values()))
-            waiting, results, running, failed = list(jobs), {}, {}, []
+            waiting, results, running, failed = list(jobs), {}, {}, {}   # failed: key -> message
             pool = as_completed()
+
+            def finish(key, message=None):
+                if message is not None:
+                    failed[key] = message
+                if key in reported and bar is not None:
+                    bar.update(1)
+
             while waiting or running:
                 for key in list(waiting):
                     if len(running) >= slots:
                         break
                     deps = jobs[key]["deps"]
-                    if any(d == k for d in deps for k, _ in failed):
+                    if any(d in failed for d in deps):
                         waiting.remove(key)
-                        failed.append((key, f"{jobs[key]['name']}: not run, its preparation failed"))
-                        if key in reported and bar is not None:
-                            bar.update(1)
-                        continue
-                    if all(d in results for d in deps):
+                        finish(key, f"{jobs[key]['name']}: not run, its preparation failed")
+                    elif all(d in results for d in deps):
                         waiting.remove(key)
                         fut = jobs[key]["call"]([results[d] for d in deps])
                         running[fut.key] = key
@@ -311,16 +319,13 @@ class Campaign:
                 try:
                     results[key] = entry = fut.result()
                 except Exception as err:      # one failed run does not stop the others
-                    failed.append((key, f"{job['name']}: {type(err).__name__}: {err}"))
+                    finish(key, f"{job['name']}: {type(err).__name__}: {err}")
                     if log:
-                        log(f"FAILED {failed[-1][1]}")
-                    if key in reported and bar is not None:
-                        bar.update(1)
+                        log(f"FAILED {failed[key]}")
                     continue
+                finish(key)
                 if key not in reported:
                     continue
-                if bar is not None:
-                    bar.update(1)
                 if key[0] == "prepare":        # a preparation-only task: its files are the record
                     if log:
                         log(f"prepared {job['name']}")
@@ -333,7 +338,7 @@ class Campaign:
                 bar.close()
             if failed:
                 raise CampaignError(f"{len(failed)} of {len(jobs)} tasks failed (their checkpoints are kept; fix and "
-                                    "run again to resume them):\n" + "\n".join(m for _, m in failed))
+                                    "run again to resume them):\n" + "\n".join(failed.values()))
         finally:
             if own_client:
                 client.close()

@@ -221,9 +221,10 @@ def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, in
         crawl.  With 1e-3 the cell's period, 2 pi sqrt(M / k_V), is about that of a contact:
         59 time steps on the N = 4000 DHi, 25 at N = 300 (it scales as N^(1/3)), 12 at
         N = 30; the cell update is semi-implicit in its damping and stable for omega dt < 2
-        (here <= 0.55), and the strain rate stays capped by ``inertial_number``.  Measured on DHi, N = 1000 (seed 0): 1.0 gives 1.7 M steps
-        (Phi 0.6380), 1e-2 1.42 M (0.6382), 1e-3 0.77 M (0.6357; seed 1: 0.70 M, 0.6370);
-        the earlier campaign's three seeds at 1.0 had Phi 0.6356 +- 0.0016.  1e-3 is the value
+        (here <= 0.55), and the strain rate stays capped by ``inertial_number``.  Measured on
+        DHi, N = 1000 (seed 0): 1.0 gives 1.7 M steps (Phi 0.6380), 1e-2 1.42 M (0.6382),
+        1e-3 0.77 M (0.6357; seed 1: 0.70 M, 0.6370); the earlier campaign's three seeds at
+        1.0 had Phi 0.6356 +- 0.0016.  1e-3 is the value
         to use at N >= 1000 (the N = 4000 samples of benchmarks/results were made with it);
         the default stays 1.0 because the test suite's 150-grain DHi preparation with 1e-3 ran
         for over 10 minutes (about 1 minute with 1.0), which is not understood yet.

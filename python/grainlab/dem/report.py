@@ -35,8 +35,8 @@ def _preparations(directories) -> dict:
 
 
 def three_contact_rattlers(source) -> dict:
-    """``source`` (a Simulation, or the path of a saved one): z, z*, x0 with grains of fewer than 3 contacts counted as rattlers in frictional states
-    (4 in frictionless ones, as always).  Our default (fewer than 2) is the one that matches
+    """z, z*, x0 of ``source`` (a Simulation, or the path of a saved one) with grains of fewer
+    than 3 contacts counted as rattlers in frictional states (4 in frictionless ones, as always).  Our default (fewer than 2) is the one that matches
     "carrying no force": a frictional grain with 2 nearly opposite contacts does carry force
     (measured: a median 0.23 <F_N> in DLo); the thesis's x0 of 10 % in the L states is met by
     this stricter count, which is reported beside ours."""
