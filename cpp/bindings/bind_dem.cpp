@@ -233,6 +233,10 @@ void bind_dem(py::module_& m) {
                     [](HMSystem& sys, const carray<double>& a) { sys.measures.kinetic_stress = to_mat3(a, "kinetic_stress"); })
       .def_property("voigt_modulus", [](const HMSystem& sys) { return from_vec3(sys.measures.voigt_modulus); },
                     [](HMSystem& sys, const carray<double>& a) { sys.measures.voigt_modulus = to_vec3(a, "voigt_modulus"); })
+      .def_property("affine_viscosity", [](const HMSystem& sys) { return from_vec3(sys.measures.affine_viscosity); },
+                    [](HMSystem& sys, const carray<double>& a) { sys.measures.affine_viscosity = to_vec3(a, "affine_viscosity"); })
+      .def_property("affine_viscous_stress", [](const HMSystem& sys) { return from_mat3(sys.measures.affine_viscous_stress); },
+                    [](HMSystem& sys, const carray<double>& a) { sys.measures.affine_viscous_stress = to_mat3(a, "affine_viscous_stress"); })
       .def_property_readonly("elastic_energy", [](const HMSystem& sys) { return sys.measures.elastic_energy; })
       .def_property_readonly("max_kn_over_mass", [](const HMSystem& sys) { return sys.measures.max_kn_over_mass; })
       .def_property_readonly("max_overlap_fraction", [](const HMSystem& sys) { return sys.measures.max_overlap_fraction; })

@@ -198,7 +198,7 @@ def _check_size(n, oedometric_from_gas: bool, gas_fraction: float, dense_fractio
 
 def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, inertial_number: float = 1e-3,
             material: Material = GLASS, d1: float = 1e-3, gas_fraction: float = 0.45, dilation: float = 1.001,
-            mixing_free_times: float = 20.0, cell_mass_fraction: float = 1.0,
+            mixing_free_times: float = 20.0, cell_mass_fraction: float = 1e-3,
             max_steps: int | None = 20_000_000, workdir=None,
             checkpoint_every: int = 50_000, progress: bool | None = None) -> Preparation:
     """Prepare initial state ``state`` (one of :data:`STATES`) of ``n`` grains (sec. 4.3).
@@ -214,20 +214,20 @@ def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, in
     dilation : the factor on all coordinates that opens the DHi contacts for DLi/DLo (1.001).
     mixing_free_times : length of the DLi mixing, in Enskog mean free times (:func:`agitate`).
     cell_mass_fraction : the mass M of each stress-controlled cell length (:meth:`Simulation.compress`)
-        as a fraction of the grains' total mass.  The cell's damping is critical for the Voigt
-        stiffness of the contacts, c = 2 sqrt(M k_V); the stress errors a nearly isostatic
-        pack corrects at the end, deviatoric ones above all, meet a much softer response, so
-        the cell moves at ~ A (sigma - target) / c and a heavy cell makes those last steps
-        crawl.  With 1e-3 the cell's period, 2 pi sqrt(M / k_V), is about that of a contact:
-        59 time steps on the N = 4000 DHi, 25 at N = 300 (it scales as N^(1/3)), 12 at
-        N = 30; the cell update is semi-implicit in its damping and stable for omega dt < 2
-        (here <= 0.55), and the strain rate stays capped by ``inertial_number``.  Measured on
-        DHi, N = 1000 (seed 0): 1.0 gives 1.7 M steps (Phi 0.6380), 1e-2 1.42 M (0.6382),
-        1e-3 0.77 M (0.6357; seed 1: 0.70 M, 0.6370); the earlier campaign's three seeds at
-        1.0 had Phi 0.6356 +- 0.0016.  1e-3 is the value
-        to use at N >= 1000 (the N = 4000 samples of benchmarks/results were made with it);
-        the default stays 1.0 because the test suite's 150-grain DHi preparation with 1e-3 ran
-        for over 10 minutes (about 1 minute with 1.0), which is not understood yet.
+        as a fraction of the grains' total mass (1e-3).  The cell's damping is critical for the
+        Voigt stiffness of the contacts, c = 2 sqrt(M k_V); the stress errors a nearly isostatic
+        pack corrects at the end, deviatoric ones above all, meet a much softer response, so the
+        cell moves at ~ A (sigma - target) / c and a heavy cell makes those last steps crawl.
+        With 1e-3 the cell's period, 2 pi sqrt(M / k_V), is about that of a contact: 59 time
+        steps on the N = 4000 DHi, 25 at N = 300 (it scales as N^(1/3)), 12 at N = 30; the
+        cell update is implicit in its damping and in the contacts' dashpots, so it stays
+        stable (``System::advance_cell_rate`` in cpp/include/grainlab/dem/system.hpp), and the strain rate stays
+        capped by ``inertial_number``.  Steps of the frictionless isotropic compression of DHi,
+        seed 0: N = 150, 0.46 M with 1e-3 against 0.92 M with 1.0 (before the dashpots were
+        taken implicitly, 1e-3 locked the cell into an oscillation and never converged);
+        N = 1000, measured before that change, 0.77 M against 1.7 M (Phi 0.6357 and 0.6380;
+        the three seeds of an earlier campaign at 1.0 had Phi 0.6356 +- 0.0016, so the
+        lighter cell changes the path, not the statistics).
     max_steps : budget of each compression stage; a stage not in equilibrium by then raises
         :class:`PreparationError` (with a workdir the checkpoint is kept: raise it and resume).
     workdir : directory for stage results and checkpoints (resume; see the module doc).

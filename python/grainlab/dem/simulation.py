@@ -242,6 +242,14 @@ class Simulation:
     def contact_stress(self) -> np.ndarray:
         return np.array(self._core.contact_stress)
 
+    def static_stress(self) -> np.ndarray:
+        """:meth:`stress` less what the contacts' dashpots give the cell's own strain rate: the
+        stress the pack keeps once its cell stops.  A light stress-controlled cell can creep at
+        the rate whose dashpot forces make up a static stress error; the equilibrium test
+        judges this stress.  Computed at every step under stress control and on every call
+        from Python, else zero."""
+        return self.stress() - np.array(self._core.affine_viscous_stress)
+
     def strain_rate(self) -> np.ndarray:
         """eps_dot_alpha = -Ldot_alpha / L_alpha (compression positive), 1/s."""
         return -np.array(self._core.cell_rate) / self.cell
@@ -317,7 +325,7 @@ class Simulation:
         torque = float(np.max(np.linalg.norm(self.torques, axis=1))) / (f1 * self.d1)
         e = self.energies()
         kinetic = (e["translational"] + e["rotational"]) / self.n / (f1 * self.d1)
-        sigma = self.stress()
+        sigma = self.static_stress()
         err = max((abs(sigma[a, a] - c["target_stress"][a]) / c["target_stress"][a] for a in controlled), default=0.0)
         tol = EQUILIBRIUM_TOLERANCES
         ok = force <= tol["force"] and torque <= tol["torque"] and kinetic <= tol["kinetic_energy"] and err <= tol["stress"]
@@ -664,7 +672,9 @@ class Simulation:
                 "cell": {"length": self.cell, "rate": np.array(self._core.cell_rate)},
                 "measures": {"contact_stress": np.array(self._core.contact_stress),
                              "kinetic_stress": np.array(self._core.kinetic_stress),
-                             "voigt_modulus": np.array(self._core.voigt_modulus)},
+                             "voigt_modulus": np.array(self._core.voigt_modulus),
+                             "affine_viscosity": np.array(self._core.affine_viscosity),
+                             "affine_viscous_stress": np.array(self._core.affine_viscous_stress)},
                 "contacts": {"i": c.i, "j": c.j, "tangential_force": c.tangential_force,
                              "history_normal": c.history_normal, "tangential_stiffness": c.tangential_stiffness,
                              "reference": c.reference, "reference_length": c.reference_length, "builds": c.builds},
@@ -712,6 +722,9 @@ class Simulation:
         core.contact_stress = g["measures"]["contact_stress"]
         core.kinetic_stress = g["measures"]["kinetic_stress"]
         core.voigt_modulus = g["measures"]["voigt_modulus"]
+        # files written before the implicit dashpot term: zero, the first step as then
+        core.affine_viscosity = g["measures"].get("affine_viscosity", np.zeros(3))
+        core.affine_viscous_stress = g["measures"].get("affine_viscous_stress", np.zeros((3, 3)))
         core.time = float(a["time"])
         core.steps = int(a["steps"])
         sim._restore_contacts(contacts)

@@ -4,7 +4,7 @@ Layout (SI units)::
 
     /grains/reduced_positions, velocities, spins, forces, torques, radii   (N, 3) / (N,)
     /cell/length, rate                       (3,)
-    /measures/contact_stress, kinetic_stress (3, 3); voigt_modulus (3,)
+    /measures/contact_stress, kinetic_stress, affine_viscous_stress (3, 3); voigt_modulus, affine_viscosity (3,)
     /contacts/i, j, tangential_force, history_normal, tangential_stiffness, reference,
               reference_length               the Verlet list and its history (attr builds)
     attrs: format, time, steps, time_step, material (JSON), settings (JSON), control (JSON)

@@ -59,6 +59,7 @@ struct PairForce {
   double overlap = 0.0;
   double kn = 0.0;               // K_N, for time-step and stiffness estimates
   double kt = 0.0;
+  double dashpot = 0.0;          // its coefficient, F_N = max(0, F_N^elastic - dashpot x opening speed)
   bool sliding = false;
 };
 
@@ -132,7 +133,8 @@ struct HertzMindlin {
       out.sliding = true;
     }
 
-    const double fn = std::max(0.0, fn_elastic - 2.0 * damping_ratio * std::sqrt(c.mass * kn) * vn);
+    out.dashpot = 2.0 * damping_ratio * std::sqrt(c.mass * kn);
+    const double fn = std::max(0.0, fn_elastic - out.dashpot * vn);
     out.force = fn * n + ft;
     const Vec3 nxft = n.cross(ft);
     out.torque_i = -ai * nxft;

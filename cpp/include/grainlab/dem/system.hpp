@@ -46,6 +46,13 @@ struct Measures {
   Mat3 contact_stress = Mat3::Zero();  // (1/V) sum F_ij r_ij^T   (4.6), compression > 0
   Mat3 kinetic_stress = Mat3::Zero();  // (1/V) sum m v' v'^T
   Vec3 voigt_modulus = Vec3::Zero();   // (1/V) sum (K_N n_a^4 + K_T n_a^2 (1 - n_a^2)) |r|^2
+  // What the dashpots make of the cell's own motion (the affine part eps_dot o r of the relative
+  // velocities), where a stress-controlled axis needs it: (1/V) sum eta_N n_a^4 |r|^2 over
+  // unclipped contacts, -d sigma_aa / d eps_dot_a (advance_cell_rate takes it implicitly), and
+  // the stress those forces make now, which a moving light cell can hold against a static
+  // error (the equilibrium test removes it).
+  Vec3 affine_viscosity = Vec3::Zero();
+  Mat3 affine_viscous_stress = Mat3::Zero();
   double elastic_energy = 0.0;
   double max_kn_over_mass = 0.0;       // max K_N / m_ij over contacts (time step)
   double max_overlap_fraction = 0.0;   // max h / (2 min(R_i, R_j)): a blow-up shows here first
@@ -232,7 +239,13 @@ class System {
         acc.contact_stress.noalias() += f.force * r.transpose();
         if (want_voigt) {
           const Vec3 n2 = c.n.cwiseProduct(c.n);
-          acc.voigt_modulus += (f.kn * n2.cwiseProduct(n2) + f.kt * n2.cwiseProduct(Vec3::Ones() - n2)) * dist2;
+          const Vec3 n4 = n2.cwiseProduct(n2);
+          acc.voigt_modulus += (f.kn * n4 + f.kt * n2.cwiseProduct(Vec3::Ones() - n2)) * dist2;
+          if (f.normal_force > 0.0) acc.affine_viscosity += (f.dashpot * dist2) * n4;
+          // the normal force without the affine part of the opening speed
+          const double opening_fluctuation = c.dv.dot(c.n) - c.n.dot(eps_dot.cwiseProduct(r));
+          const double fn_static = std::max(0.0, f.elastic_normal_force - f.dashpot * opening_fluctuation);
+          acc.affine_viscous_stress.noalias() += ((f.normal_force - fn_static) * c.n) * r.transpose();
         }
         if (all_measures) {
           acc.elastic_energy += Law::elastic_energy(f, hist.tangential);
@@ -248,6 +261,8 @@ class System {
     for (const Measures& acc : partial) {
       total.contact_stress += acc.contact_stress;
       total.voigt_modulus += acc.voigt_modulus;
+      total.affine_viscosity += acc.affine_viscosity;
+      total.affine_viscous_stress += acc.affine_viscous_stress;
       total.elastic_energy += acc.elastic_energy;
       total.max_kn_over_mass = std::max(total.max_kn_over_mass, acc.max_kn_over_mass);
       total.max_overlap_fraction = std::max(total.max_overlap_fraction, acc.max_overlap_fraction);
@@ -257,6 +272,8 @@ class System {
     const double volume = cell.volume();
     total.contact_stress /= volume;
     total.voigt_modulus /= volume;
+    total.affine_viscosity /= volume;
+    total.affine_viscous_stress /= volume;
     total.kinetic_stress = measures.kinetic_stress;
     measures = total;
   }
@@ -346,8 +363,15 @@ class System {
           const double k_cell = area * measures.voigt_modulus(a) / cell.length(a);
           const double c = 2.0 * control.cell_damping_ratio * std::sqrt(control.cell_mass * k_cell);
           const double push = area * (sigma(a, a) - control.target_stress(a));
-          // Semi-implicit in the damping, so a stiff packing cannot make the cell unstable.
-          double rate = (cell.rate(a) + dt * push / control.cell_mass) / (1.0 + dt * c / control.cell_mass);
+          // Implicit in the damping: the cell's own (c) and the contacts' dashpots, whose normal
+          // forces sigma(a, a) holds at the last rate (the affine part of the relative
+          // velocities): c_v = A eta_a / L.  Explicit, that second damping is unstable once
+          // dt c_v / M > 2, as with a light cell: a 150-grain pack with M = 1e-3 of its mass
+          // locked into a period-2 oscillation at the strain-rate cap, its stress 29 % above
+          // target from the dashpots alone.  Here M (r' - r) / dt = push - c_v (r' - r) - c r'.
+          const double c_v = area * measures.affine_viscosity(a) / cell.length(a);
+          const double m = control.cell_mass;
+          double rate = (cell.rate(a) * (1.0 + dt * c_v / m) + dt * push / m) / (1.0 + dt * (c + c_v) / m);
           const double cap = control.max_strain_rate * cell.length(a);
           cell.rate(a) = std::clamp(rate, -cap, cap);
           break;
