@@ -224,6 +224,7 @@ void bind_dem(py::module_& m) {
       .def_readwrite("time", &HMSystem::time)
       .def_readwrite("steps", &HMSystem::steps)
       .def_readwrite("skin", &HMSystem::skin)
+      .def_readwrite("drag_rate", &HMSystem::drag_rate)
       .def_property_readonly("size", &HMSystem::size)
       .def_property_readonly("radius", [](const HMSystem& sys) { return carray<double>(sys.radius.size(), sys.radius.data()); })
       .def_property_readonly("stress", [](const HMSystem& sys) { return from_mat3(sys.stress()); })

@@ -222,3 +222,57 @@ def test_a_collapsing_pack_stops_the_strain_path_with_the_reason():
     sim.friction = 0.0
     with pytest.raises(dem.SimulationError, match="collapsed"):
         sim.strain_to_stress(2e4, inertial_number=1e-5, max_steps=2_000_000)
+
+
+def test_drag_decays_free_grains_exponentially(rng):
+    """With no contact, dv/dt = -gamma v: after n steps v = v0 exp(-gamma n dt) for velocities
+    and spins, to the round-off of 2n multiplications."""
+    gas = dem.granular_gas(60, 0.05, 2 * R, seed=1)
+    gas.velocities = rng.normal(size=(gas.n, 3)) * 1e-3
+    gas.spins = rng.normal(size=(gas.n, 3))
+    sim = dem.Simulation(gas, dem.Material(mu=0.3), time_step=1e-6)
+    v0, w0 = sim.velocities, sim.spins
+    gamma, n = 2e3, 300
+    sim._set_control(drag_rate=gamma)
+    sim.run(steps=n)
+    assert sim.n_contacts == 0
+    decay = math.exp(-gamma * n * sim.dt)
+    tol = 4 * n * np.finfo(float).eps
+    np.testing.assert_allclose(sim.velocities, v0 * decay, rtol=tol)
+    np.testing.assert_allclose(sim.spins, w0 * decay, rtol=tol)
+
+
+def test_drag_rate_is_saved_and_restarts_bit_for_bit(rng, tmp_path):
+    packing, material, skin = agitated_crystal(rng)
+    straight = dem.Simulation(packing.copy(), material, skin=skin)
+    straight._set_control(drag_rate=1e4)
+    straight.run(steps=600)
+
+    first = dem.Simulation(packing.copy(), material, skin=skin)
+    first._set_control(drag_rate=1e4)
+    first.run(steps=300)
+    first.save(tmp_path / "state.h5")
+    resumed = dem.Simulation.load(tmp_path / "state.h5")
+    assert resumed._core.drag_rate == 1e4
+    resumed.run(steps=300)
+    for x, y in zip(run_state(straight), run_state(resumed)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_final_drag_acts_only_near_equilibrium_and_is_off_afterwards(rng):
+    """A crystal at rest whose target is 5e-4 off its stress is near equilibrium (DRAG_ENGAGE):
+    the drag acts while the cell corrects the stress, and equilibrate returns with it off."""
+    from grainlab.dem.simulation import DRAG_ENGAGE
+
+    packing, material, skin = agitated_crystal(rng, energy_ratio=0.0)
+    sim = dem.Simulation(packing, material, skin=skin)
+    target = float(np.mean(np.diag(sim.stress()))) * (1 + 5e-4)
+    assert 5e-4 < DRAG_ENGAGE["stress"]
+    seen = []
+    report = sim.compress(target, "isotropic", final_drag=1e-3, max_steps=200_000,
+                          callback=lambda s: seen.append(float(s._core.drag_rate)), every=100)
+    assert report.converged, report
+    assert max(seen) == pytest.approx(1e-3 / sim.dt)
+    assert sim._core.drag_rate == 0.0 and sim._control["drag_rate"] == 0.0
+    with pytest.raises(ValueError, match="final_drag"):
+        sim.equilibrate(final_drag=-1.0)

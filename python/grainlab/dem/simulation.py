@@ -32,6 +32,10 @@ _Axis = _core.dem.AxisControl
 #: The thesis's equilibrium criteria (sec. 4.3), relative to F1 = sigma1 D1^2.
 EQUILIBRIUM_TOLERANCES = {"force": 1e-4, "torque": 1e-4, "kinetic_energy": 1e-8, "stress": 1e-4}
 
+#: When equilibrate's optional final drag acts: a test found the largest force below
+#: "force" F1 and the static stress error below "stress" (100 and 10 times the criteria).
+DRAG_ENGAGE = {"force": 1e-2, "stress": 1e-3}
+
 
 class SimulationError(RuntimeError):
     """The simulation blew up (non-finite state or overlaps beyond any Hertzian range)."""
@@ -136,7 +140,7 @@ class Simulation:
         self._apply_material()
         self._control = {"modes": ["fixed"] * 3, "strain_rate": [0.0] * 3, "target_stress": [0.0] * 3,
                          "cell_mass": float(self._mass.sum()), "cell_damping_ratio": 1.0,
-                         "max_strain_rate": math.inf}
+                         "max_strain_rate": math.inf, "drag_rate": 0.0}
         self._apply_control()
         self.dt = self._fixed_dt if self._fixed_dt is not None else 0.0
         if packing.contacts is not None:
@@ -180,6 +184,7 @@ class Simulation:
         self._core.set_control([getattr(_Axis, mode) for mode in c["modes"]], np.asarray(c["strain_rate"], float),
                                np.asarray(c["target_stress"], float), float(c["cell_mass"]),
                                float(c["cell_damping_ratio"]), float(c["max_strain_rate"]))
+        self._core.drag_rate = float(c.get("drag_rate", 0.0))     # files before the drag: none
 
     def _set_control(self, **changes):
         self._control.update(changes)
@@ -474,7 +479,8 @@ class Simulation:
 
     def compress(self, target_stress: float, mode: str = "oedometric", *, inertial_number: float = 1e-3,
                  axis: int = 0, max_steps: int | None = None, callback=None, every: int | None = None,
-                 cell_mass: float | None = None, quench_spins: bool = True) -> EquilibriumReport:
+                 cell_mass: float | None = None, quench_spins: bool = True,
+                 final_drag: float = 0.0) -> EquilibriumReport:
         """Stress control to ``target_stress`` (Pa) and on to equilibrium (sec. 4.2-4.3).
 
         ``mode="oedometric"``: sigma_aa on ``axis`` only, the other lengths fixed;
@@ -483,7 +489,7 @@ class Simulation:
         c critical for the cell mode estimated from the contact stiffnesses (Voigt), and
         |eps_dot| capped at the rate of ``inertial_number`` at the target stress (4.5).
         Returns the equilibrium report (warns if ``max_steps`` ran out first); ``quench_spins``
-        as in :meth:`equilibrate`.
+        and ``final_drag`` as in :meth:`equilibrate`.
         """
         if not (target_stress > 0 and math.isfinite(target_stress)):
             raise ValueError(f"target_stress must be positive, got {target_stress!r}")
@@ -498,10 +504,11 @@ class Simulation:
         self._set_control(modes=modes, target_stress=targets,
                           max_strain_rate=self.rate_for_inertial_number(inertial_number, target_stress),
                           cell_mass=float(self._mass.sum()) if cell_mass is None else float(cell_mass))
-        return self.equilibrate(max_steps=max_steps, callback=callback, every=every, quench_spins=quench_spins)
+        return self.equilibrate(max_steps=max_steps, callback=callback, every=every, quench_spins=quench_spins,
+                                final_drag=final_drag)
 
     def equilibrate(self, *, max_steps: int | None = None, callback=None, every: int | None = None,
-                    quench_spins: bool = True) -> EquilibriumReport:
+                    quench_spins: bool = True, final_drag: float = 0.0) -> EquilibriumReport:
         """Run until the sec. 4.3 equilibrium criteria hold.
 
         Stress-controlled axes keep their targets; if nothing is stress controlled, the axial
@@ -516,6 +523,17 @@ class Simulation:
         Measured on a 500-grain pack at 10 kPa: 7.4e-7 F1 D1 per grain left after 6e5 steps
         without it (99 % rotational, in rattlers and 2-3 contact grains), equilibrium 1100 steps
         after switching it on.
+
+        ``final_drag`` (off by default): while a test finds the pack close to equilibrium
+        (forces below :data:`DRAG_ENGAGE` ``["force"]`` F1 and a static stress error below
+        ``["stress"]``), the grains' velocities and spins feel a drag dv/dt = -gamma v with
+        gamma dt = ``final_drag``; it is off again whenever a test finds them farther (a
+        rearrangement runs undragged) and when this call returns.  The normal dashpots damp a
+        mode of frequency omega at zeta omega^2 / omega_c, so the slowest modes of a large
+        pack (omega ~ omega_c / 170 at N = 4000) are nearly undamped and the last two decades
+        of force residual take most of a preparation's steps; a drag near critical for them
+        (gamma ~ 2 omega_slow, gamma dt ~ 1e-3) ends that phase sooner.  The state reached is
+        a static equilibrium of the same model by the same criteria.
         """
         c = self._control
         if "stress" not in c["modes"]:
@@ -527,13 +545,23 @@ class Simulation:
         start = self.steps
         state = {}
 
-        def done():
-            state["report"] = self.equilibrium()
-            if quench_spins and not state["report"].converged:
-                self._core.spins = np.zeros((self.n, 3))
-            return state["report"].converged
+        if not (final_drag >= 0.0 and math.isfinite(final_drag) and final_drag < 0.1):
+            raise ValueError(f"final_drag is gamma dt, in [0, 0.1); got {final_drag!r}")
 
-        self._advance(done, max_steps, callback, every, test_every=self.SCHEDULE)
+        def done():
+            report = state["report"] = self.equilibrium()
+            if quench_spins and not report.converged:
+                self._core.spins = np.zeros((self.n, 3))
+            if final_drag > 0.0:
+                near = report.force <= DRAG_ENGAGE["force"] and report.stress <= DRAG_ENGAGE["stress"]
+                self._set_control(drag_rate=final_drag / self.dt if near and not report.converged else 0.0)
+            return report.converged
+
+        try:
+            self._advance(done, max_steps, callback, every, test_every=self.SCHEDULE)
+        finally:
+            if self._control.get("drag_rate", 0.0):
+                self._set_control(drag_rate=0.0)
         report = state.get("report") or self.equilibrium()
         report = EquilibriumReport(report.converged, self.steps - start, report.force, report.torque,
                                    report.kinetic_energy, report.stress, report.stress_scale)

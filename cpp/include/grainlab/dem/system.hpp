@@ -73,6 +73,11 @@ class System {
   CellControl control;
   Measures measures;
   double skin = 0.0;
+  // Optional drag on the fluctuating velocities and spins, dv/dt = -drag_rate v (1/s): zero in
+  // every physical run; the equilibration's last stage may switch it on (Simulation.equilibrate,
+  // final_drag) to damp the slow, nearly undamped modes a stiffness-proportional dashpot leaves.
+  // Applied as exact decays of half a step around the velocity-Verlet step (Strang splitting).
+  double drag_rate = 0.0;
   double time = 0.0;
   index_t steps = 0;
 
@@ -134,7 +139,8 @@ class System {
   // (run() asks on its last step), and the Voigt sums only then or when a stress-controlled
   // axis needs them for the cell damping.
   // With kick_dt, also the second half kick of the step and the kinetic stress after it.
-  void compute_forces(double dt, bool list_checked = false, bool all_measures = true, double kick_dt = 0.0) {
+  void compute_forces(double dt, bool list_checked = false, bool all_measures = true, double kick_dt = 0.0,
+                      double kick_keep = 1.0) {
     if (!list_checked && list.needs_rebuild(s, cell)) rebuild();
     bool stress_control = false;
     for (int a = 0; a < 3; ++a) stress_control |= control.mode[a] == AxisControl::stress;
@@ -148,7 +154,7 @@ class System {
     } else {
       pair_pass<true>(dt, want_voigt, all_measures);
     }
-    gather_and_kick(loads_in_rows, kick_dt);
+    gather_and_kick(loads_in_rows, kick_dt, kick_keep);
   }
 
   // sum m v' v'^T / V over fixed blocks of grains, added in block order.
@@ -281,7 +287,7 @@ class System {
   // With `gather` (several threads), each grain first sums its row of loads.  With kick_dt,
   // the second half kick and the kinetic stress at the kicked velocities follow in the same
   // pass, over fixed blocks of grains (partial sums added in block order).
-  void gather_and_kick(bool gather, double kick_dt) {
+  void gather_and_kick(bool gather, double kick_dt, double keep) {
     const bool kick = kick_dt != 0.0;
     if (!gather && !kick) return;
     const index_t n = size();
@@ -303,6 +309,10 @@ class System {
         if (kick) {
           v[i] += (0.5 * kick_dt / mass[i]) * force[i];
           w[i] += (0.5 * kick_dt / inertia[i]) * torque[i];
+          if (keep != 1.0) {
+            v[i] *= keep;
+            w[i] *= keep;
+          }
           add_kinetic(acc, i);
         }
       }
@@ -384,6 +394,7 @@ class System {
   // finite; the caller then discards it.
   bool run(index_t n_steps, double dt) {
     const index_t n = size();
+    const double keep = drag_rate > 0.0 ? std::exp(-0.5 * drag_rate * dt) : 1.0;
     for (index_t step = 0; step < n_steps; ++step) {
       // The cell's rate depends only on the last stress, not on this step's kick: set it first,
       // then kick and drift each grain in one pass.
@@ -398,6 +409,10 @@ class System {
       bool finite = true;
 #pragma omp parallel for schedule(static) reduction(max : d2max) reduction(&& : finite)
       for (index_t i = 0; i < n; ++i) {
+        if (keep != 1.0) {
+          v[i] *= keep;
+          w[i] *= keep;
+        }
         v[i] += (0.5 * dt / mass[i]) * force[i];
         w[i] += (0.5 * dt / inertia[i]) * torque[i];
         finite = finite && v[i].allFinite() && w[i].allFinite();
@@ -410,7 +425,7 @@ class System {
       for (int a = 0; a < 3; ++a)  // Ldot/L = -eps_dot exactly at the new length
         if (control.mode[a] == AxisControl::strain_rate) cell.rate(a) = -control.strain_rate(a) * cell.length(a);
       if (!have_list || list.needs_rebuild(d2max, cell)) rebuild();
-      compute_forces(dt, true, step + 1 == n_steps, dt);   // forces, then the second half kick
+      compute_forces(dt, true, step + 1 == n_steps, dt, keep);   // forces, then the second half kick
       time += dt;
       ++steps;
       if (!cell.length.allFinite() || !std::isfinite(measures.contact_stress.sum())) return false;
