@@ -20,6 +20,7 @@ wait for that DHi preparation and reuse its stage files.
 """
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import shutil
@@ -98,7 +99,13 @@ def prepare_task(directory: str, state: str, n: int, seed: int, options: dict, t
                 "K0_estimate": st.K0_estimate, "K0_estimate_first_order": st.K0_estimate_first_order,
                 "sigma1": float(st.stress[0, 0]), **three_contact_rattlers(sim)}
     sim.save(final, overwrite=True)
-    write_json_atomic(info_file, {"state": state, "n": n, "seed": seed, "options": options, "stages": prep.stages,
+    # the parameters in force, defaults included: a later default change must not relabel a sample
+    effective = {k: v.default for k, v in inspect.signature(prepare).parameters.items()
+                 if v.kind is inspect.Parameter.KEYWORD_ONLY and k not in ("workdir", "progress", "material")}
+    effective.update(options)
+    write_json_atomic(info_file, {"state": state, "n": n, "seed": seed, "options": options,
+                                  "parameters": {k: v for k, v in effective.items() if isinstance(v, (int, float, str))},
+                                  "stages": prep.stages,
                             "steps": prep.steps, "wall_time": prep.wall_time,
                             "wall_time_this_call": time.perf_counter() - t0, "measures": measures})
     return str(final)

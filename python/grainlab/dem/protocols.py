@@ -146,12 +146,12 @@ class _Stages:
         return sim
 
 
-def _compress(mode, stress, inertial_number, max_steps, cell_mass_fraction):
+def _compress(mode, stress, inertial_number, max_steps, cell_mass_fraction, final_drag):
     def stage(sim: Simulation):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)    # judged below, with the stage's name
             report = sim.compress(stress, mode, inertial_number=inertial_number, max_steps=max_steps,
-                                  cell_mass=cell_mass_fraction * float(sim.masses.sum()))
+                                  cell_mass=cell_mass_fraction * float(sim.masses.sum()), final_drag=final_drag)
         if not report.converged:
             raise PreparationError(f"{mode} compression to {stress:.4g} Pa: {report}; raise max_steps "
                                    "(the finished stages and the checkpoint are kept for a resume)")
@@ -198,7 +198,7 @@ def _check_size(n, oedometric_from_gas: bool, gas_fraction: float, dense_fractio
 
 def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, inertial_number: float = 1e-3,
             material: Material = GLASS, d1: float = 1e-3, gas_fraction: float = 0.45, dilation: float = 1.001,
-            mixing_free_times: float = 20.0, cell_mass_fraction: float = 1e-3,
+            mixing_free_times: float = 20.0, cell_mass_fraction: float = 1e-3, final_drag: float = 1e-3,
             max_steps: int | None = 20_000_000, workdir=None,
             checkpoint_every: int = 50_000, progress: bool | None = None) -> Preparation:
     """Prepare initial state ``state`` (one of :data:`STATES`) of ``n`` grains (sec. 4.3).
@@ -228,6 +228,13 @@ def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, in
         N = 1000, measured before that change, 0.77 M against 1.7 M (Phi 0.6357 and 0.6380;
         the three seeds of an earlier campaign at 1.0 had Phi 0.6356 +- 0.0016, so the
         lighter cell changes the path, not the statistics).
+    final_drag : gamma dt of the drag on the grains' velocities and spins that each compression
+        stage applies once its pack is near equilibrium (:meth:`Simulation.equilibrate`; 0 to
+        switch it off).  The normal dashpots leave the slowest modes of a large pack almost
+        undamped, so the last two decades of force residual took up to a third of a
+        preparation's steps.  A 500-grain DHi, seed 0: the drag first acted at step 618 k and
+        the stage converged 9.5 k steps later, against 101 k steps later without it (Phi
+        0.6350 both, z* 6.061 and 6.081).
     max_steps : budget of each compression stage; a stage not in equilibrium by then raises
         :class:`PreparationError` (with a workdir the checkpoint is kept: raise it and resume).
     workdir : directory for stage results and checkpoints (resume; see the module doc).
@@ -236,6 +243,8 @@ def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, in
     _validate(n, seed, stress, inertial_number, gas_fraction, material)
     if not (1.0 < dilation < 1.1):
         raise ValueError(f"dilation must be in (1, 1.1), got {dilation!r}")
+    if not (0.0 <= final_drag < 0.1):
+        raise ValueError(f"final_drag must be in [0, 0.1), got {final_drag!r}")
     if not (0.0 < cell_mass_fraction <= 10.0):
         raise ValueError(f"cell_mass_fraction must be in (0, 10], got {cell_mass_fraction!r}")
     _check_size(n, oedometric_from_gas=state in ("DHo", "LLo"), gas_fraction=gas_fraction)
@@ -247,13 +256,13 @@ def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, in
 
     if state.startswith("L"):
         sim = runner.run("gas", _gas_stage(n, seed, gas_fraction, d1, production, progress), None)
-        sim = runner.run(f"{mode}_mu{production.mu:g}", _compress(mode, stress, inertial_number, max_steps, cell_mass_fraction), sim)
+        sim = runner.run(f"{mode}_mu{production.mu:g}", _compress(mode, stress, inertial_number, max_steps, cell_mass_fraction, final_drag), sim)
         return Preparation(state, sim, runner.log)
 
     # D states start from a frictionless compression (DHo oedometric, all others isotropic)
     first = "oedometric" if state == "DHo" else "isotropic"
     sim = runner.run("gas", _gas_stage(n, seed, gas_fraction, d1, frictionless, progress), None)
-    sim = runner.run(f"{first}_mu0", _compress(first, stress, inertial_number, max_steps, cell_mass_fraction), sim)
+    sim = runner.run(f"{first}_mu0", _compress(first, stress, inertial_number, max_steps, cell_mass_fraction, final_drag), sim)
     if state in ("DHi", "DHo"):
         return Preparation(state, sim, runner.log)
 
@@ -267,7 +276,7 @@ def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, in
         return Simulation(opened, production, progress=progress), None
 
     sim = runner.run("dilated_mixed" if state == "DLi" else "dilated", dilate, sim)
-    sim = runner.run(f"{mode}_mu{production.mu:g}", _compress(mode, stress, inertial_number, max_steps, cell_mass_fraction), sim)
+    sim = runner.run(f"{mode}_mu{production.mu:g}", _compress(mode, stress, inertial_number, max_steps, cell_mass_fraction, final_drag), sim)
     return Preparation(state, sim, runner.log)
 
 
