@@ -251,8 +251,8 @@ class Simulation:
         """:meth:`stress` less what the contacts' dashpots give the cell's own strain rate: the
         stress the pack keeps once its cell stops.  A light stress-controlled cell can creep at
         the rate whose dashpot forces make up a static stress error; the equilibrium test
-        judges this stress.  Computed at every step under stress control and on every call
-        from Python, else zero."""
+        judges this stress.  Computed on the last step of each run and on every call
+        from Python."""
         return self.stress() - np.array(self._core.affine_viscous_stress)
 
     def strain_rate(self) -> np.ndarray:

@@ -49,8 +49,8 @@ struct Measures {
   // What the dashpots make of the cell's own motion (the affine part eps_dot o r of the relative
   // velocities), where a stress-controlled axis needs it: (1/V) sum eta_N n_a^4 |r|^2 over
   // unclipped contacts, -d sigma_aa / d eps_dot_a (advance_cell_rate takes it implicitly), and
-  // the stress those forces make now, which a moving light cell can hold against a static
-  // error (the equilibrium test removes it).
+  // the stress those forces make now (with all measures only), which a moving light cell can
+  // hold against a static error (the equilibrium test removes it).
   Vec3 affine_viscosity = Vec3::Zero();
   Mat3 affine_viscous_stress = Mat3::Zero();
   double elastic_energy = 0.0;
@@ -248,12 +248,13 @@ class System {
           const Vec3 n4 = n2.cwiseProduct(n2);
           acc.voigt_modulus += (f.kn * n4 + f.kt * n2.cwiseProduct(Vec3::Ones() - n2)) * dist2;
           if (f.normal_force > 0.0) acc.affine_viscosity += (f.dashpot * dist2) * n4;
-          // the normal force without the affine part of the opening speed
+        }
+        if (all_measures) {
+          // only the equilibrium test reads it, after a run: the normal force without the
+          // affine part of the opening speed
           const double opening_fluctuation = c.dv.dot(c.n) - c.n.dot(eps_dot.cwiseProduct(r));
           const double fn_static = std::max(0.0, f.elastic_normal_force - f.dashpot * opening_fluctuation);
           acc.affine_viscous_stress.noalias() += ((f.normal_force - fn_static) * c.n) * r.transpose();
-        }
-        if (all_measures) {
           acc.elastic_energy += Law::elastic_energy(f, hist.tangential);
           acc.max_kn_over_mass = std::max(acc.max_kn_over_mass, f.kn / c.mass);
           acc.max_overlap_fraction = std::max(acc.max_overlap_fraction, 0.5 * c.overlap / std::min(c.ri, c.rj));
