@@ -98,9 +98,12 @@ py::dict pair_arrays(const HMSystem& sys, bool contacts_only) {
     const bool have_force = p < static_cast<index_t>(sys.touching.size()) && sys.touching[p];
     const Vec3 f_ij = have_force ? sys.contact_force(p) : Vec3::Zero();
     const Vec3 r = sys.cell.branch(sys.s[sys.list.first[p]], sys.s[sys.list.second[p]]);
+    // The normal of the last evaluation, for a pair in contact: the current one (the state is
+    // read after a force evaluation at these positions), as the contact loop computes it.
+    const Vec3 n_last = h.kt > 0.0 ? Vec3(r * (1.0 / r.norm())) : Vec3::Zero();
     for (int a = 0; a < 3; ++a) {
       tangential.mutable_data()[3 * q + a] = h.tangential(a);
-      normal.mutable_data()[3 * q + a] = h.normal(a);
+      normal.mutable_data()[3 * q + a] = n_last(a);
       force.mutable_data()[3 * q + a] = f_ij(a);
       branch.mutable_data()[3 * q + a] = r(a);
     }
@@ -270,9 +273,10 @@ void bind_dem(py::module_& m) {
                  throw std::invalid_argument("pair list is not sorted (i < j, grouped by i, j increasing)");
              }
              const auto t = to_vec3(tangential, m, "tangential force");
-             const auto nn = to_vec3(normal, m, "history normal");
+             // the law does not read the previous normal: checked for shape, not kept
+             (void)to_vec3(normal, m, "history normal");
              sys.history.resize(m);
-             for (index_t p = 0; p < m; ++p) sys.history[p] = PairHistory{t[p], nn[p], kt.data()[p]};
+             for (index_t p = 0; p < m; ++p) sys.history[p] = PairHistory{t[p], kt.data()[p]};
              sys.list.index_pairs(n, std::move(first), std::move(second));
              sys.list.reference = to_vec3(reference, n, "list reference");
              sys.list.reference_length = to_vec3(reference_length, "list reference length");

@@ -71,17 +71,17 @@ def test_moving_the_cell_origin_changes_nothing(rng):
 
 
 def run_state(sim):
-    # one thread adds pair forces straight to the grains, several gather them from per-grain
-    # rows: the contact forces reported come from either store
     contacts = sim.contacts()
     return [sim.positions, sim.velocities, sim.spins, sim.forces, sim.torques, sim.cell, sim.stress(),
             contacts["tangential_force"], contacts["force"], contacts["normal_force"]]
 
 
 def test_results_do_not_depend_on_the_thread_count(rng):
-    packing, material, skin = agitated_crystal(rng)
+    # 500 grains: 8 blocks of the pair sums, so that 2, 3 and 4 threads cut the grains into
+    # different ranges with cross pairs between them (and the periodic faces)
+    packing, material, skin = agitated_crystal(rng, cells=5)
     states = []
-    for threads in (1, 2, 3):
+    for threads in (1, 2, 3, 4):
         grainlab.set_num_threads(threads)
         try:
             sim = dem.Simulation(packing.copy(), material, skin=skin)

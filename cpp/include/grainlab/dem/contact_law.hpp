@@ -12,8 +12,9 @@
 //    on unloading: a closed normal-load cycle at fixed tangential displacement creates no energy.
 //  * Coulomb: F_T projected radially onto |F_T| <= mu F_N^elastic, after the increment.
 //  * Objectivity: before the increment, the stored F_T is carried with the pair's rigid motion:
-//    turned from the previous normal to the current one (magnitude kept) and then about the
-//    normal by the mean spin of the two grains (Kuhn & Chang 2006).
+//    brought into the current tangent plane (projected, its magnitude restored: the normal
+//    turns by a small angle per step) and then turned about the normal by the mean spin of the
+//    two grains (Kuhn & Chang 2006).
 //  * Lever arms are R - h/2 (the contact point is the middle of the overlap), so a rigid
 //    rotation of an overlapping pair gives exactly zero tangential slip.
 //  * Normal viscous damping F_v = 2 zeta sqrt(m_ij K_N) dh/dt.  Because K_N ~ h^{1/2}, the
@@ -31,9 +32,10 @@
 namespace grainlab::dem {
 
 // History carried by a pair from step to step and across neighbour-list rebuilds.
+// Only what the law reads: the contact loop streams it every step.  (The previous normal is not
+// needed: the stored F_T is turned into the current tangent plane by projection, below.)
 struct PairHistory {
   Vec3 tangential = Vec3::Zero();  // F_T exerted by i on j, in the tangent plane
-  Vec3 normal = Vec3::Zero();      // contact normal (i -> j) at the previous step
   double kt = 0.0;                 // K_T at the previous step (0: not in contact)
 };
 
@@ -146,7 +148,6 @@ struct HertzMindlin {
     out.kt = kt;
 
     hist.tangential = ft;
-    hist.normal = n;
     hist.kt = kt;
     return out;
   }

@@ -7,11 +7,14 @@
 // eps_dot o r_ij in the relative velocity.
 //
 // Determinism (results independent of the thread count, bit for bit):
-//  * each grain adds its pairs' forces in one fixed order (the pairs where it is second, then
-//    those where it is first, each in list order): on one thread straight from the contact
-//    loop, on several from a per-grain row of loads (GrainLoad); no atomics, the same sums;
-//  * sums over pairs (stress, energy, stiffness) are taken per fixed block of pairs and the
-//    blocks added in order, so the partition does not depend on the team size.
+//  * each grain adds its pairs' forces in one fixed order, pair-list order (the pairs where it is
+//    second, then those where it is first: pairs are grouped by their first, smaller grain).
+//    Threads own contiguous ranges of grains; a pair whose two grains lie in different ranges
+//    (a "cross" pair) is evaluated first, by any thread, and its owners add its load when their
+//    walk reaches it -- the same sums in the same order as on one thread, with no atomics;
+//  * sums over pairs (stress, energy, stiffness) are taken per fixed block of grains (the pairs
+//    whose first grain is in the block) and the blocks added in order, so the partition does
+//    not depend on the team size.
 #pragma once
 
 #include <algorithm>
@@ -82,11 +85,13 @@ class System {
   index_t steps = 0;
 
   // Per pair, what the last evaluation gave, for output: the force on j (contact_force, where
-  // `touching`), the total normal force and the sliding flag.
+  // `touching`), the total normal force and the sliding flag.  Written only by evaluations with
+  // all measures (the last step of run(), every call from Python): the contact loop streams
+  // enough memory without them.
   std::vector<double> pair_normal_force;
   std::vector<char> touching, sliding;
   Vec3 contact_force(index_t p) const {
-    return loads_in_rows ? grain_load[load_slot_second[p]].force : pair_force[p];
+    return pair_force[p];
   }
 
   index_t size() const { return static_cast<index_t>(s.size()); }
@@ -115,22 +120,7 @@ class System {
     pair_normal_force.assign(n_pairs, 0.0);
     touching.assign(n_pairs, 0);
     sliding.assign(n_pairs, 0);
-    // Grain g's row of loads: its pairs as second (list order), then as first (list order).
-    const index_t n = size();
-    load_offset.assign(n + 1, 0);
-    for (index_t g = 0; g < n; ++g)
-      load_offset[g + 1] = load_offset[g] + (list.second_offset[g + 1] - list.second_offset[g]) +
-                           (list.first_offset[g + 1] - list.first_offset[g]);
-    load_slot_first.resize(n_pairs);
-    load_slot_second.resize(n_pairs);
-#pragma omp parallel for schedule(static)
-    for (index_t g = 0; g < n; ++g) {
-      index_t k = load_offset[g];
-      for (index_t q = list.second_offset[g]; q < list.second_offset[g + 1]; ++q) load_slot_second[list.second_pairs[q]] = k++;
-      for (index_t p = list.first_offset[g]; p < list.first_offset[g + 1]; ++p) load_slot_first[p] = k++;
-    }
-    grain_load.assign(2 * n_pairs, GrainLoad{});
-    load_written.assign(n_pairs, 0);
+    ranges.team = 0;  // the threads' ranges follow the list
   }
 
   // Forces at the current positions (and half-step velocities); fills `measures`.  The list
@@ -145,124 +135,226 @@ class System {
     bool stress_control = false;
     for (int a = 0; a < 3; ++a) stress_control |= control.mode[a] == AxisControl::stress;
     const bool want_voigt = all_measures || stress_control;
-    // One thread: each pair adds its force to its two grains as it goes (no pair buffer to
-    // write and read back).  Several: pairs store their loads and grains gather them.  Both
-    // add a grain's pairs in the same order, so the two paths agree bit for bit.
-    loads_in_rows = max_threads() > 1;
-    if (loads_in_rows) {
-      pair_pass<false>(dt, want_voigt, all_measures);
-    } else {
-      pair_pass<true>(dt, want_voigt, all_measures);
-    }
-    gather_and_kick(loads_in_rows, kick_dt, kick_keep);
+    pair_pass(dt, want_voigt, all_measures);
+    if (kick_dt != 0.0) kick(kick_dt, kick_keep);
   }
 
   // sum m v' v'^T / V over fixed blocks of grains, added in block order.
   static constexpr index_t kGrainBlock = 256;
-  // Sums over pairs are taken per fixed block of pairs, added in block order (small blocks:
-  // they are also the unit the threads share, and the last one is short).
-  static constexpr index_t kPairBlock = 256;
+  // Sums over pairs are taken per fixed block of this many first grains (their pairs are
+  // consecutive in the list), added in block order.  Blocks are also the unit of the threads'
+  // ranges: small, so that the ranges balance.
+  static constexpr index_t kPairSumGrains = 64;
 
  private:
-  // Several threads: what each pair adds to each of its grains, stored in that grain's row of
-  // `grain_load` (its pairs as second, then as first, each in list order), so that a grain
-  // reads its loads contiguously in the order pair_pass<true> adds them.  The first grain's
-  // force is stored negated (x + (-F) is x - F exactly).  A pair out of contact holds zeros
-  // (load_written says which pairs hold a contact's load), which add exactly nothing: the grain
-  // sums start at +0 and so are never -0.
-  struct GrainLoad {
-    Vec3 force = Vec3::Zero(), torque = Vec3::Zero();
-  };
-  std::vector<GrainLoad> grain_load;
-  std::vector<Vec3> pair_force;   // one thread: the force on j
-  bool loads_in_rows = false;     // the last evaluation filled grain_load, not pair_force
-  std::vector<index_t> load_offset, load_slot_first, load_slot_second;
-  std::vector<char> load_written;
+  std::vector<Vec3> pair_force;   // the force on j at the last evaluation (where touching)
 
-  // The contact loop.  kScatter (one thread only): forces and torques go straight into the
-  // grains in pair order.  For grain i that order is: the pairs where i is second (their first
-  // grain is smaller, so they come earlier in the list), then the pairs where i is first --
-  // exactly the order of i's row of loads, which gather_and_kick() sums.
-  template <bool kScatter>
-  void pair_pass(double dt, bool want_voigt, bool all_measures) {
-    const index_t n_pairs = list.size();
-    const Vec3 eps_dot = cell.strain_rate();
-    if constexpr (kScatter) {
-      std::fill(force.begin(), force.end(), Vec3::Zero());
-      std::fill(torque.begin(), torque.end(), Vec3::Zero());
+  // The threads' ranges of grains, for a team size and the current list.  Range t holds grains
+  // [grain_begin[t], grain_begin[t+1]) and their pairs as first grain; a pair whose second grain
+  // lies beyond its first's range is a cross pair, evaluated before the ranges are walked.
+  struct ThreadRanges {
+    int team = 0;                            // 0: to be made
+    std::vector<index_t> grain_begin;        // team + 1 bounds, multiples of kPairSumGrains
+    std::vector<index_t> cross_pairs;        // pair indices, increasing
+    std::vector<std::int32_t> cross_slot;    // per pair: its index in cross_pairs, or -1
+  };
+  ThreadRanges ranges;
+
+  // A cross pair's evaluation, kept for its owners' walks.
+  struct CrossResult {
+    PairForce f;
+    Vec3 r, n, dv;
+    double dist2 = 0.0;
+    bool touching = false;
+  };
+  std::vector<CrossResult> cross_results;
+
+  // Ranges balanced by the grains' pair counts (as first plus as second).  That weight is what
+  // a thread walks when all its pairs are internal; a cross pair is evaluated in the shared
+  // first phase and then costs each owner one read, and splitting its weight evenly between its
+  // two grains keeps the two walks equal for a team of two, where the cross pairs are the
+  // slab faces between the two halves of the (spatially sorted) grains.
+  void make_ranges(int team) {
+    const index_t n = size(), n_pairs = list.size();
+    const index_t n_blocks = (n + kPairSumGrains - 1) / kPairSumGrains;
+    std::vector<index_t> cumulative(n_blocks + 1, 0);
+    for (index_t b = 0; b < n_blocks; ++b) {
+      const index_t g0 = b * kPairSumGrains, g1 = std::min(n, g0 + kPairSumGrains);
+      cumulative[b + 1] = cumulative[b] + (list.first_offset[g1] - list.first_offset[g0]) +
+                          (list.second_offset[g1] - list.second_offset[g0]);
     }
-    const index_t n_blocks = (n_pairs + kPairBlock - 1) / kPairBlock;
-    std::vector<Measures> partial(n_blocks);
-#pragma omp parallel for schedule(static) if (!kScatter)
-    for (index_t bk = 0; bk < n_blocks; ++bk) {
-      Measures acc;
-      const index_t p_end = std::min(n_pairs, (bk + 1) * kPairBlock);
-      for (index_t p = bk * kPairBlock; p < p_end; ++p) {
-        const index_t i = list.first[p], j = list.second[p];
-        const Vec3 r = cell.branch(s[i], s[j]);
-        const double sum_r = radius[i] + radius[j];
-        const double dist2 = r.squaredNorm();
-        PairHistory& hist = history[p];
-        if (dist2 >= sum_r * sum_r) {
-          if (hist.kt != 0.0) hist = PairHistory{};
-          touching[p] = 0;
-          if constexpr (!kScatter) {
-            if (load_written[p]) {
-              grain_load[load_slot_first[p]] = GrainLoad{};
-              grain_load[load_slot_second[p]] = GrainLoad{};
-              load_written[p] = 0;
-            }
-          }
-          continue;
+    ranges.grain_begin.assign(team + 1, n);
+    ranges.grain_begin[0] = 0;
+    index_t b = 0;
+    for (int t = 1; t < team; ++t) {
+      const double target = static_cast<double>(cumulative[n_blocks]) * t / team;
+      while (b < n_blocks && cumulative[b + 1] <= target) ++b;
+      // the nearer of the two block bounds around the target
+      if (b < n_blocks && cumulative[b + 1] - target < target - cumulative[b]) ++b;
+      ranges.grain_begin[t] = std::min(n, std::max(b * kPairSumGrains, ranges.grain_begin[t - 1]));
+    }
+    ranges.cross_pairs.clear();
+    ranges.cross_slot.assign(n_pairs, -1);
+    for (int t = 0; t + 1 < team; ++t) {
+      const index_t end = ranges.grain_begin[t + 1];
+      for (index_t p = list.first_offset[ranges.grain_begin[t]]; p < list.first_offset[end]; ++p)
+        if (list.second[p] >= end) {
+          ranges.cross_slot[p] = static_cast<std::int32_t>(ranges.cross_pairs.size());
+          ranges.cross_pairs.push_back(p);
         }
-        const double dist = std::sqrt(dist2);
-        PairKinematics c;
-        c.n = r * (1.0 / dist);
-        c.overlap = sum_r - dist;
-        c.ri = radius[i];
-        c.rj = radius[j];
-        c.sqrt_d = pair_sqrt_d[p];
-        c.mass = pair_mass[p];
-        c.dv = v[j] - v[i] + eps_dot.cwiseProduct(r);
-        c.wi = w[i];
-        c.wj = w[j];
-        c.dt = dt;
-        const PairForce f = law.evaluate(c, hist);
-        pair_normal_force[p] = f.normal_force;
-        touching[p] = 1;
-        sliding[p] = f.sliding;
-        if constexpr (kScatter) {
-          pair_force[p] = f.force;
+    }
+    cross_results.resize(ranges.cross_pairs.size());
+    ranges.team = team;
+  }
+
+  // One pair at the current positions.  Out of contact: its history cleared, nothing else.  In
+  // contact: the law evaluated, the per-pair outputs stored, then on_contact(f, r, n, dv, dist2).
+  template <class OnContact>
+  GRAINLAB_ALWAYS_INLINE void visit_pair(index_t p, index_t i, index_t j, double dt, const Vec3& eps_dot,
+                                         bool outputs, OnContact&& on_contact) {
+    const Vec3 r = cell.branch(s[i], s[j]);
+    const double sum_r = radius[i] + radius[j];
+    const double dist2 = r.squaredNorm();
+    PairHistory& hist = history[p];
+    if (dist2 >= sum_r * sum_r) {
+      if (hist.kt != 0.0) hist = PairHistory{};
+      if (outputs) touching[p] = 0;
+      return;
+    }
+    const double dist = std::sqrt(dist2);
+    PairKinematics c;
+    c.n = r * (1.0 / dist);
+    c.overlap = sum_r - dist;
+    c.ri = radius[i];
+    c.rj = radius[j];
+    c.sqrt_d = pair_sqrt_d[p];
+    c.mass = pair_mass[p];
+    c.dv = v[j] - v[i] + eps_dot.cwiseProduct(r);
+    c.wi = w[i];
+    c.wj = w[j];
+    c.dt = dt;
+    const PairForce f = law.evaluate(c, hist);
+    if (outputs) {
+      pair_force[p] = f.force;
+      pair_normal_force[p] = f.normal_force;
+      touching[p] = 1;
+      sliding[p] = f.sliding;
+    }
+    on_contact(f, r, c.n, c.dv, dist2);
+  }
+
+  // What a contact adds to the sums over pairs.
+  GRAINLAB_ALWAYS_INLINE void accumulate(Measures& acc, index_t p, index_t i, index_t j, const PairForce& f,
+                                         const Vec3& r, const Vec3& n, const Vec3& dv, double dist2,
+                                         const Vec3& eps_dot, bool want_voigt, bool all_measures) const {
+    acc.contact_stress.noalias() += f.force * r.transpose();
+    if (want_voigt) {
+      const Vec3 n2 = n.cwiseProduct(n);
+      const Vec3 n4 = n2.cwiseProduct(n2);
+      acc.voigt_modulus += (f.kn * n4 + f.kt * n2.cwiseProduct(Vec3::Ones() - n2)) * dist2;
+      if (f.normal_force > 0.0) acc.affine_viscosity += (f.dashpot * dist2) * n4;
+    }
+    if (all_measures) {
+      // only the equilibrium test reads it, after a run: the normal force without the
+      // affine part of the opening speed
+      const double opening_fluctuation = dv.dot(n) - n.dot(eps_dot.cwiseProduct(r));
+      const double fn_static = std::max(0.0, f.elastic_normal_force - f.dashpot * opening_fluctuation);
+      acc.affine_viscous_stress.noalias() += ((f.normal_force - fn_static) * n) * r.transpose();
+      acc.elastic_energy += Law::elastic_energy(f, history[p].tangential);
+      acc.max_kn_over_mass = std::max(acc.max_kn_over_mass, f.kn / pair_mass[p]);
+      acc.max_overlap_fraction = std::max(acc.max_overlap_fraction, 0.5 * f.overlap / std::min(radius[i], radius[j]));
+    }
+    ++acc.contacts;
+    acc.sliding += f.sliding ? 1 : 0;
+  }
+
+  // Range t's walk: its grains start from the cross pairs where they are second, then every
+  // pair of the range in list order adds its loads (a cross pair's from its stored result, to
+  // its first grain only).  kCross: the range has cross pairs to look up (never on one thread).
+  template <bool kCross>
+  void walk_range(int t, double dt, const Vec3& eps_dot, bool want_voigt, bool all_measures,
+                  std::vector<Measures>& partial) {
+    const index_t g_begin = ranges.grain_begin[t], g_end = ranges.grain_begin[t + 1];
+    const index_t p_begin = list.first_offset[g_begin];
+    for (index_t g = g_begin; g < g_end; ++g) {
+      Vec3 f = Vec3::Zero(), tq = Vec3::Zero();
+      for (index_t q = list.second_offset[g]; q < list.second_offset[g + 1]; ++q) {
+        const index_t p = list.second_pairs[q];
+        if (p >= p_begin) break;
+        const CrossResult& x = cross_results[ranges.cross_slot[p]];
+        if (x.touching) {
+          f += x.f.force;
+          tq += x.f.torque_j;
+        }
+      }
+      force[g] = f;
+      torque[g] = tq;
+    }
+    for (index_t bk = g_begin / kPairSumGrains; bk * kPairSumGrains < g_end; ++bk) {
+      Measures acc;
+      const index_t p_end = list.first_offset[std::min(g_end, (bk + 1) * kPairSumGrains)];
+      for (index_t p = list.first_offset[bk * kPairSumGrains]; p < p_end; ++p) {
+        const index_t i = list.first[p], j = list.second[p];
+        if constexpr (kCross) {
+          const std::int32_t slot = ranges.cross_slot[p];
+          if (slot >= 0) {
+            const CrossResult& x = cross_results[slot];
+            if (x.touching) {
+              force[i] -= x.f.force;
+              torque[i] += x.f.torque_i;
+              accumulate(acc, p, i, j, x.f, x.r, x.n, x.dv, x.dist2, eps_dot, want_voigt, all_measures);
+            }
+            continue;
+          }
+        }
+        visit_pair(p, i, j, dt, eps_dot, all_measures, [&](const PairForce& f, const Vec3& r, const Vec3& n, const Vec3& dv,
+                                             double dist2) {
           force[i] -= f.force;
           force[j] += f.force;
           torque[i] += f.torque_i;
           torque[j] += f.torque_j;
-        } else {
-          grain_load[load_slot_first[p]] = GrainLoad{-f.force, f.torque_i};
-          grain_load[load_slot_second[p]] = GrainLoad{f.force, f.torque_j};
-          load_written[p] = 1;
-        }
-        acc.contact_stress.noalias() += f.force * r.transpose();
-        if (want_voigt) {
-          const Vec3 n2 = c.n.cwiseProduct(c.n);
-          const Vec3 n4 = n2.cwiseProduct(n2);
-          acc.voigt_modulus += (f.kn * n4 + f.kt * n2.cwiseProduct(Vec3::Ones() - n2)) * dist2;
-          if (f.normal_force > 0.0) acc.affine_viscosity += (f.dashpot * dist2) * n4;
-        }
-        if (all_measures) {
-          // only the equilibrium test reads it, after a run: the normal force without the
-          // affine part of the opening speed
-          const double opening_fluctuation = c.dv.dot(c.n) - c.n.dot(eps_dot.cwiseProduct(r));
-          const double fn_static = std::max(0.0, f.elastic_normal_force - f.dashpot * opening_fluctuation);
-          acc.affine_viscous_stress.noalias() += ((f.normal_force - fn_static) * c.n) * r.transpose();
-          acc.elastic_energy += Law::elastic_energy(f, hist.tangential);
-          acc.max_kn_over_mass = std::max(acc.max_kn_over_mass, f.kn / c.mass);
-          acc.max_overlap_fraction = std::max(acc.max_overlap_fraction, 0.5 * c.overlap / std::min(c.ri, c.rj));
-        }
-        ++acc.contacts;
-        acc.sliding += f.sliding ? 1 : 0;
+          accumulate(acc, p, i, j, f, r, n, dv, dist2, eps_dot, want_voigt, all_measures);
+        });
       }
       partial[bk] = acc;
+    }
+  }
+
+  // The contact loop.  Phase 1: the cross pairs, shared evenly by the team, their results
+  // stored.  Phase 2: each range walks its grains' pairs (walk_range), adding every load to its
+  // own grains only.  A grain's cross pairs as second have their first grain in an earlier
+  // range, so they precede all its other pairs in the list: every grain adds its pairs in list
+  // order, as one thread does, and the per-block sums see their pairs in list order too.
+  void pair_pass(double dt, bool want_voigt, bool all_measures) {
+    const int team = std::max(1, max_threads());
+    if (ranges.team != team) make_ranges(team);
+    const Vec3 eps_dot = cell.strain_rate();
+    const index_t n_blocks = (size() + kPairSumGrains - 1) / kPairSumGrains;
+    std::vector<Measures> partial(n_blocks);
+    if (team == 1) {
+      walk_range<false>(0, dt, eps_dot, want_voigt, all_measures, partial);
+    } else {
+      const index_t n_cross = static_cast<index_t>(ranges.cross_pairs.size());
+#pragma omp parallel num_threads(team)
+      {
+#pragma omp for schedule(static)
+        for (index_t k = 0; k < n_cross; ++k) {
+          const index_t p = ranges.cross_pairs[k];
+          CrossResult& x = cross_results[k];
+          x.touching = false;
+          visit_pair(p, list.first[p], list.second[p], dt, eps_dot, all_measures,
+                     [&](const PairForce& f, const Vec3& r, const Vec3& n, const Vec3& dv, double dist2) {
+                       x.f = f;
+                       x.r = r;
+                       x.n = n;
+                       x.dv = dv;
+                       x.dist2 = dist2;
+                       x.touching = true;
+                     });
+        }
+#pragma omp for schedule(static, 1)
+        for (int t = 0; t < team; ++t) walk_range<true>(t, dt, eps_dot, want_voigt, all_measures, partial);
+      }
     }
     Measures total;
     for (const Measures& acc : partial) {
@@ -285,41 +377,27 @@ class System {
     measures = total;
   }
 
-  // With `gather` (several threads), each grain first sums its row of loads.  With kick_dt,
-  // the second half kick and the kinetic stress at the kicked velocities follow in the same
-  // pass, over fixed blocks of grains (partial sums added in block order).
-  void gather_and_kick(bool gather, double kick_dt, double keep) {
-    const bool kick = kick_dt != 0.0;
-    if (!gather && !kick) return;
+  // The second half kick, and the kinetic stress at the kicked velocities, over fixed blocks
+  // of grains (partial sums added in block order).
+  void kick(double kick_dt, double keep) {
     const index_t n = size();
     const index_t n_gblocks = (n + kGrainBlock - 1) / kGrainBlock;
-    std::vector<std::array<double, 6>> kinetic(kick ? n_gblocks : 0);
+    std::vector<std::array<double, 6>> kinetic(n_gblocks);
 #pragma omp parallel for schedule(static)
     for (index_t bk = 0; bk < n_gblocks; ++bk) {
       std::array<double, 6> acc{};
       for (index_t i = bk * kGrainBlock; i < std::min(n, (bk + 1) * kGrainBlock); ++i) {
-        if (gather) {
-          Vec3 f = Vec3::Zero(), tq = Vec3::Zero();
-          for (index_t k = load_offset[i]; k < load_offset[i + 1]; ++k) {
-            f += grain_load[k].force;
-            tq += grain_load[k].torque;
-          }
-          force[i] = f;
-          torque[i] = tq;
+        v[i] += (0.5 * kick_dt / mass[i]) * force[i];
+        w[i] += (0.5 * kick_dt / inertia[i]) * torque[i];
+        if (keep != 1.0) {
+          v[i] *= keep;
+          w[i] *= keep;
         }
-        if (kick) {
-          v[i] += (0.5 * kick_dt / mass[i]) * force[i];
-          w[i] += (0.5 * kick_dt / inertia[i]) * torque[i];
-          if (keep != 1.0) {
-            v[i] *= keep;
-            w[i] *= keep;
-          }
-          add_kinetic(acc, i);
-        }
+        add_kinetic(acc, i);
       }
-      if (kick) kinetic[bk] = acc;
+      kinetic[bk] = acc;
     }
-    if (kick) set_kinetic_stress(kinetic);
+    set_kinetic_stress(kinetic);
   }
 
  public:
