@@ -250,7 +250,10 @@ void bind_dem(py::module_& m) {
       .def_property_readonly("n_builds", [](const HMSystem& sys) { return sys.list.builds; })
       .def("kinetic_energy", [](const HMSystem& sys) { auto e = sys.kinetic_energy(); return py::make_tuple(e[0], e[1]); },
            "(translational, rotational) kinetic energy of the fluctuating motion, J.")
-      .def("pairs", [](const HMSystem& sys, bool contacts_only) { return pair_arrays(sys, contacts_only); },
+      .def("pairs", [](HMSystem& sys, bool contacts_only) {
+             if (!sys.outputs_current) sys.refresh_outputs();   // a loaded state: none evaluated yet
+             return pair_arrays(sys, contacts_only);
+           },
            py::arg("contacts_only") = true, "Arrays of the listed pairs (or the contacts) and their history.")
       .def("list_state", [](const HMSystem& sys) {
              py::dict d = pair_arrays(sys, false);

@@ -114,6 +114,26 @@ def test_restart_from_hdf5_is_bit_for_bit(rng, tmp_path):
         np.testing.assert_array_equal(x, y)
 
 
+def test_contacts_of_a_loaded_state_are_those_of_the_saved_run(rng, tmp_path):
+    # A load installs the pair list without evaluating it: contacts() must still report the
+    # saved run's contact forces (they were all zero once).  Undamped, so that the forces do
+    # not depend on which velocities (half-step or end-of-step) the dashpots would see; the
+    # one difference left is F_T projected once more into its own tangent plane: round-off.
+    packing, material, skin = agitated_crystal(rng, zeta=0.0)
+    sim = dem.Simulation(packing, material, skin=skin)
+    sim.run(steps=300)
+    before = sim.contacts()
+    sim.save(tmp_path / "state.h5")
+    after = dem.Simulation.load(tmp_path / "state.h5").contacts()
+    assert before["normal_force"].max() > 0 and len(before["i"]) > 100
+    np.testing.assert_array_equal(after["i"], before["i"])
+    np.testing.assert_array_equal(after["j"], before["j"])
+    scale = np.abs(before["force"]).max()
+    np.testing.assert_allclose(after["force"], before["force"], rtol=0, atol=1e-13 * scale)
+    np.testing.assert_allclose(after["normal_force"], before["normal_force"], rtol=1e-13, atol=0)
+    np.testing.assert_array_equal(after["sliding"], before["sliding"])
+
+
 def test_ctrl_c_writes_a_checkpoint_that_resumes_exactly(rng, tmp_path):
     packing, material, skin = agitated_crystal(rng)
     straight = dem.Simulation(packing.copy(), material, skin=skin)

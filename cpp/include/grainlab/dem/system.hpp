@@ -90,8 +90,49 @@ class System {
   // enough memory without them.
   std::vector<double> pair_normal_force;
   std::vector<char> touching, sliding;
+  bool outputs_current = false;   // false after a new list (a load) until an evaluation fills them
   Vec3 contact_force(index_t p) const {
     return pair_force[p];
+  }
+
+  // The per-pair outputs of the stored state, when no evaluation has filled them since the list
+  // was installed (a state loaded from a file): each contact evaluated on a copy of its history
+  // with dt = 0 (the stored F_T in the current tangent plane, no increment), nothing else
+  // changed.  The dashpot term sees the stored (end-of-step) velocities, not the half-step ones
+  // the run's last evaluation saw: the difference is that of one half kick.
+  void refresh_outputs() {
+    const Vec3 eps_dot = cell.strain_rate();
+    const index_t n_pairs = list.size();
+#pragma omp parallel for schedule(static)
+    for (index_t p = 0; p < n_pairs; ++p) {
+      const index_t i = list.first[p], j = list.second[p];
+      const Vec3 r = cell.branch(s[i], s[j]);
+      const double sum_r = radius[i] + radius[j];
+      const double dist2 = r.squaredNorm();
+      if (dist2 >= sum_r * sum_r) {
+        touching[p] = 0;
+        continue;
+      }
+      const double dist = std::sqrt(dist2);
+      PairKinematics c;
+      c.n = r * (1.0 / dist);
+      c.overlap = sum_r - dist;
+      c.ri = radius[i];
+      c.rj = radius[j];
+      c.sqrt_d = pair_sqrt_d[p];
+      c.mass = pair_mass[p];
+      c.dv = v[j] - v[i] + eps_dot.cwiseProduct(r);
+      c.wi = w[i];
+      c.wj = w[j];
+      c.dt = 0.0;
+      PairHistory hist = history[p];
+      const PairForce f = law.evaluate(c, hist);
+      pair_force[p] = f.force;
+      pair_normal_force[p] = f.normal_force;
+      touching[p] = 1;
+      sliding[p] = f.sliding;
+    }
+    outputs_current = true;
   }
 
   index_t size() const { return static_cast<index_t>(s.size()); }
@@ -121,6 +162,7 @@ class System {
     touching.assign(n_pairs, 0);
     sliding.assign(n_pairs, 0);
     ranges.team = 0;  // the threads' ranges follow the list
+    outputs_current = false;
   }
 
   // Forces at the current positions (and half-step velocities); fills `measures`.  The list
@@ -136,6 +178,7 @@ class System {
     for (int a = 0; a < 3; ++a) stress_control |= control.mode[a] == AxisControl::stress;
     const bool want_voigt = all_measures || stress_control;
     pair_pass(dt, want_voigt, all_measures);
+    if (all_measures) outputs_current = true;
     if (kick_dt != 0.0) kick(kick_dt, kick_keep);
   }
 
