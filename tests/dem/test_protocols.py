@@ -92,6 +92,27 @@ def test_an_interrupted_preparation_resumes_bit_for_bit(dhi_workdir, dlo, tmp_pa
     assert not (work / "current.h5").exists()
 
 
+def test_the_final_drag_acts_in_frictionless_stages_only(dhi_workdir, tmp_path, monkeypatch):
+    # Wiring only (the drag's effects are measured in the prepare() docstring): each stage's
+    # compress() call is intercepted as it starts and records the drag it was given.
+    seen = []
+
+    class Intercepted(Exception):
+        pass
+
+    def record(self, *args, final_drag=0.0, **kwargs):
+        seen.append((self.friction, final_drag))
+        raise Intercepted
+
+    monkeypatch.setattr(Simulation, "compress", record)
+    with pytest.raises(Intercepted):        # the gas, then the mu = 0 compression
+        protocols.prepare("DHi", SMALL_N, 0, workdir=tmp_path / "dhi", progress=False)
+    work = copy_dhi_stages(dhi_workdir[0], tmp_path / "dlo")
+    with pytest.raises(Intercepted):        # the DHi stages reused, the dilation, then mu = 0.3
+        protocols.prepare("DLo", SMALL_N, 0, workdir=work, progress=False)
+    assert seen == [(0.0, 1e-3), (0.3, 0.0)]
+
+
 def test_agitate_mixes_without_closing_contacts(dhi_workdir):
     p = dhi_workdir[1].simulation.packing(with_contacts=False)
     opened = type(p)(p.positions * 1.001, p.radii, p.cell * 1.001, d1=p.d1)

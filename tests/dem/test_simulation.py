@@ -296,3 +296,21 @@ def test_final_drag_acts_only_near_equilibrium_and_is_off_afterwards(rng):
     assert sim._core.drag_rate == 0.0 and sim._control["drag_rate"] == 0.0
     with pytest.raises(ValueError, match="final_drag"):
         sim.equilibrate(final_drag=-1.0)
+
+
+def test_equilibrate_without_final_drag_drops_a_drag_the_state_carries(rng):
+    """A checkpoint taken while the final drag acted carries its rate: equilibrate without
+    final_drag must run undragged from its first step, as on a state that never had one."""
+    packing, material, skin = agitated_crystal(rng, energy_ratio=0.0)
+    runs = []
+    for carried in (0.0, 1e4):
+        sim = dem.Simulation(packing.copy(), material, skin=skin)
+        target = float(np.mean(np.diag(sim.stress()))) * (1 + 5e-4)
+        sim._set_control(modes=["stress"] * 3, target_stress=[target] * 3, drag_rate=carried)
+        seen = []
+        sim.equilibrate(max_steps=300, callback=lambda s: seen.append(float(s._core.drag_rate)), every=100)
+        assert seen and set(seen) == {0.0}
+        runs.append(sim)
+    assert runs[0].steps == runs[1].steps
+    np.testing.assert_array_equal(runs[1].velocities, runs[0].velocities)
+    np.testing.assert_array_equal(runs[1].positions, runs[0].positions)

@@ -228,13 +228,17 @@ def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, in
         N = 1000, measured before that change, 0.77 M against 1.7 M (Phi 0.6357 and 0.6380;
         the three seeds of an earlier campaign at 1.0 had Phi 0.6356 +- 0.0016, so the
         lighter cell changes the path, not the statistics).
-    final_drag : gamma dt of the drag on the grains' velocities and spins that each compression
-        stage applies once its pack is near equilibrium (:meth:`Simulation.equilibrate`; 0 to
-        switch it off).  The normal dashpots leave the slowest modes of a large pack almost
-        undamped, so the last two decades of force residual took up to a third of a
-        preparation's steps.  A 500-grain DHi, seed 0: the drag first acted at step 618 k and
-        the stage converged 9.5 k steps later, against 101 k steps later without it (Phi
-        0.6350 both, z* 6.061 and 6.081).
+    final_drag : gamma dt of the drag on the grains' velocities and spins that each
+        *frictionless* compression stage applies once its pack is near equilibrium
+        (:meth:`Simulation.equilibrate`; 0 to switch it off).  Without friction, only the normal
+        dashpots damp, and they leave the slowest modes of a large pack almost undamped: the
+        last two decades of force residual took up to a third of a preparation's steps.  A
+        500-grain DHi, seed 0: the drag first acted at step 618 k and the stage converged 9.5 k
+        steps later, against 101 k steps later without it (Phi 0.6350 both, z* 6.061 and 6.081).
+        The frictional stages (mu > 0) run without it.  There, sliding dissipates the slow
+        modes, and a drag only overdamps the softest ones.  The N = 4000 DLi, seed 1, with the
+        drag: force 1.5e-4 F1 and torque 3.1e-4 F1 D1 from 1.25 M to 1.51 M steps, unchanged.
+        From the same checkpoint without it, equilibrium came 22 k steps later.
     max_steps : budget of each compression stage; a stage not in equilibrium by then raises
         :class:`PreparationError` (with a workdir the checkpoint is kept: raise it and resume).
     workdir : directory for stage results and checkpoints (resume; see the module doc).
@@ -251,12 +255,14 @@ def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, in
     runner = _Stages(workdir, checkpoint_every, progress)
     frictionless = material.replace(mu=0.0)
     production = material
+    production_drag = final_drag if production.mu == 0.0 else 0.0   # see final_drag above
     isotropic = state.endswith("i")
     mode = "isotropic" if isotropic else "oedometric"
 
     if state.startswith("L"):
         sim = runner.run("gas", _gas_stage(n, seed, gas_fraction, d1, production, progress), None)
-        sim = runner.run(f"{mode}_mu{production.mu:g}", _compress(mode, stress, inertial_number, max_steps, cell_mass_fraction, final_drag), sim)
+        sim = runner.run(f"{mode}_mu{production.mu:g}",
+                         _compress(mode, stress, inertial_number, max_steps, cell_mass_fraction, production_drag), sim)
         return Preparation(state, sim, runner.log)
 
     # D states start from a frictionless compression (DHo oedometric, all others isotropic)
@@ -276,7 +282,8 @@ def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, in
         return Simulation(opened, production, progress=progress), None
 
     sim = runner.run("dilated_mixed" if state == "DLi" else "dilated", dilate, sim)
-    sim = runner.run(f"{mode}_mu{production.mu:g}", _compress(mode, stress, inertial_number, max_steps, cell_mass_fraction, final_drag), sim)
+    sim = runner.run(f"{mode}_mu{production.mu:g}",
+                     _compress(mode, stress, inertial_number, max_steps, cell_mass_fraction, production_drag), sim)
     return Preparation(state, sim, runner.log)
 
 

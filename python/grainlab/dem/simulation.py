@@ -552,9 +552,12 @@ class Simulation:
             report = state["report"] = self.equilibrium()
             if quench_spins and not report.converged:
                 self._core.spins = np.zeros((self.n, 3))
-            if final_drag > 0.0:
-                near = report.force <= DRAG_ENGAGE["force"] and report.stress <= DRAG_ENGAGE["stress"]
-                self._set_control(drag_rate=final_drag / self.dt if near and not report.converged else 0.0)
+            # decided afresh at every test, the first included: a checkpoint taken while a drag
+            # acted carries its rate, which a resumed call without final_drag must not keep
+            near = report.force <= DRAG_ENGAGE["force"] and report.stress <= DRAG_ENGAGE["stress"]
+            drag = final_drag / self.dt if final_drag > 0.0 and near and not report.converged else 0.0
+            if drag != self._control.get("drag_rate", 0.0):
+                self._set_control(drag_rate=drag)
             return report.converged
 
         try:
