@@ -515,14 +515,20 @@ class Simulation:
         length (axis 0) is put under stress control at the current sigma_11 and the others are
         fixed, as when a strain-controlled loading path is stopped to record a configuration.
 
-        ``quench_spins``: at each test (every :attr:`SCHEDULE` steps) that fails, all spins are
-        set to zero.  The model has no rolling or twisting resistance, so rolling mechanisms
-        (rattlers, chains, loosely held clusters) keep their spin forever and the kinetic
-        criterion could never be met; the quench only removes kinetic energy, so the state it
-        leads to is a static equilibrium of the same model (forces and torques balanced).
-        Measured on a 500-grain pack at 10 kPa: 7.4e-7 F1 D1 per grain left after 6e5 steps
-        without it (99 % rotational, in rattlers and 2-3 contact grains), equilibrium 1100 steps
-        after switching it on.
+        ``quench_spins``: at each test (every :attr:`SCHEDULE` steps) whose kinetic criterion
+        fails, all spins are set to zero.  The model has no rolling or twisting resistance, so
+        rolling mechanisms (rattlers, chains, loosely held clusters) keep their spin forever and
+        the kinetic criterion could never be met; the quench only removes kinetic energy, so the
+        state it leads to is a static equilibrium of the same model (forces and torques
+        balanced).  Measured on a 500-grain pack at 10 kPa: 7.4e-7 F1 D1 per grain left after
+        6e5 steps without it (99 % rotational, in rattlers and 2-3 contact grains), equilibrium
+        1100 steps after switching it on.  Only then: a frictional pack whose last imbalance sits
+        on a few grains with a contact at the Coulomb limit must turn them to find its
+        equilibrium, and a quench at every test stopped them each time.  The N = 4000 DLi,
+        seed 1, from one checkpoint (force 1.5e-4 F1, torque 3.1e-4 F1 D1, kinetic energy
+        3e-13 F1 D1 per grain, three grains with a sliding contact carrying the residual):
+        quench at every test, no drag: unchanged after 0.25 M steps; no quench, drag: unchanged
+        after 60 k; neither: equilibrium 32 k steps on.
 
         ``final_drag`` (off by default): while a test finds the pack close to equilibrium
         (forces below :data:`DRAG_ENGAGE` ``["force"]`` F1 and a static stress error below
@@ -550,7 +556,7 @@ class Simulation:
 
         def done():
             report = state["report"] = self.equilibrium()
-            if quench_spins and not report.converged:
+            if quench_spins and report.kinetic_energy > EQUILIBRIUM_TOLERANCES["kinetic_energy"]:
                 self._core.spins = np.zeros((self.n, 3))
             # decided afresh at every test, the first included: a checkpoint taken while a drag
             # acted carries its rate, which a resumed call without final_drag must not keep
