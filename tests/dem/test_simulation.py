@@ -298,30 +298,36 @@ def test_final_drag_acts_only_near_equilibrium_and_is_off_afterwards(rng):
         sim.equilibrate(final_drag=-1.0)
 
 
-def test_spins_are_quenched_only_when_the_kinetic_criterion_fails(rng):
+@pytest.mark.parametrize("kinetic, stress_offset, quenched", [
+    (1e2, 5e-4, True),     # near equilibrium, the kinetic criterion fails: the rattlers' case
+    (1e-2, 5e-4, False),   # near, only the stress fails: a grain may be turning to its place
+    (1e2, 5e-2, False),    # far (a compression): a quench would be a rolling resistance
+])
+def test_spins_are_quenched_only_near_equilibrium_when_the_kinetic_criterion_fails(rng, kinetic, stress_offset,
+                                                                                  quenched):
     """equilibrate's spin quench removes the rattlers' endless rolling, which fails the kinetic
-    criterion; when only forces, torques or stresses fail it must leave the spins alone (a grain
-    turning at a sliding contact is finding its equilibrium)."""
-    from grainlab.dem.simulation import EQUILIBRIUM_TOLERANCES
+    criterion at the end; anywhere else it must leave the spins alone.  ``kinetic`` is in units
+    of the kinetic criterion; the stress target is ``stress_offset`` off (DRAG_ENGAGE: 1e-3)."""
+    from grainlab.dem.simulation import DRAG_ENGAGE, EQUILIBRIUM_TOLERANCES
 
+    assert (stress_offset < DRAG_ENGAGE["stress"]) == (stress_offset == 5e-4)
     packing, material, skin = agitated_crystal(rng, energy_ratio=0.0)
     spins = rng.normal(size=(packing.n, 3))
-    for kinetic in (1e-2, 1e2):      # x the kinetic criterion, per grain in F1 D1
-        sim = dem.Simulation(packing.copy(), material, skin=skin)
-        target = float(np.mean(np.diag(sim.stress()))) * (1 + 5e-4)   # the stress test fails
-        sim._set_control(modes=["stress"] * 3, target_stress=[target] * 3)
-        unit = sim.equilibrium().stress_scale * sim.d1**3 * sim.n
-        rotational = 0.5 * np.sum(material.moment_of_inertia(sim.radii)[:, None] * spins**2)
-        w0 = spins * np.sqrt(kinetic * EQUILIBRIUM_TOLERANCES["kinetic_energy"] * unit / rotational)
-        sim.set_velocities(spins=w0)
-        assert sim.equilibrium().kinetic_energy == pytest.approx(kinetic * EQUILIBRIUM_TOLERANCES["kinetic_energy"])
-        with pytest.warns(RuntimeWarning, match="NOT in equilibrium"):
-            sim.equilibrate(max_steps=1)              # the first test, then one step
-        turned = np.linalg.norm(sim.spins) / np.linalg.norm(w0)
-        if kinetic < 1:
-            assert turned > 0.5, turned               # kept: one step barely changes them
-        else:
-            assert turned < 1e-3, turned              # quenched: what one step of torques gives
+    sim = dem.Simulation(packing.copy(), material, skin=skin)
+    target = float(np.mean(np.diag(sim.stress()))) * (1 + stress_offset)   # the stress test fails
+    sim._set_control(modes=["stress"] * 3, target_stress=[target] * 3)
+    unit = sim.equilibrium().stress_scale * sim.d1**3 * sim.n
+    rotational = 0.5 * np.sum(material.moment_of_inertia(sim.radii)[:, None] * spins**2)
+    w0 = spins * np.sqrt(kinetic * EQUILIBRIUM_TOLERANCES["kinetic_energy"] * unit / rotational)
+    sim.set_velocities(spins=w0)
+    assert sim.equilibrium().kinetic_energy == pytest.approx(kinetic * EQUILIBRIUM_TOLERANCES["kinetic_energy"])
+    with pytest.warns(RuntimeWarning, match="NOT in equilibrium"):
+        sim.equilibrate(max_steps=1)              # the first test, then one step
+    turned = np.linalg.norm(sim.spins) / np.linalg.norm(w0)
+    if quenched:
+        assert turned < 1e-3, turned              # what one step of torques gives
+    else:
+        assert turned > 0.5, turned               # kept: one step barely changes them
 
 
 def test_equilibrate_without_final_drag_drops_a_drag_the_state_carries(rng):

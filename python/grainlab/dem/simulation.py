@@ -32,8 +32,9 @@ _Axis = _core.dem.AxisControl
 #: The thesis's equilibrium criteria (sec. 4.3), relative to F1 = sigma1 D1^2.
 EQUILIBRIUM_TOLERANCES = {"force": 1e-4, "torque": 1e-4, "kinetic_energy": 1e-8, "stress": 1e-4}
 
-#: When equilibrate's optional final drag acts: a test found the largest force below
-#: "force" F1 and the static stress error below "stress" (100 and 10 times the criteria).
+#: When equilibrate's end-game aids act (the spin quench, the optional final drag): a test found
+#: the largest force below "force" F1 and the static stress error below "stress" (100 and 10
+#: times the criteria).
 DRAG_ENGAGE = {"force": 1e-2, "stress": 1e-3}
 
 
@@ -515,8 +516,11 @@ class Simulation:
         length (axis 0) is put under stress control at the current sigma_11 and the others are
         fixed, as when a strain-controlled loading path is stopped to record a configuration.
 
-        ``quench_spins``: at each test (every :attr:`SCHEDULE` steps) whose kinetic criterion
-        fails, all spins are set to zero.  The model has no rolling or twisting resistance, so
+        ``quench_spins``: at each test (every :attr:`SCHEDULE` steps) that finds the pack near
+        equilibrium (as for the drag below: forces below :data:`DRAG_ENGAGE` ``["force"]`` F1,
+        static stress error below ``["stress"]``) and the kinetic criterion failing, all spins
+        are set to zero.  Never earlier: during a compression a quench every few contact periods
+        would act as a rolling resistance the model does not have.  The model has no rolling or twisting resistance, so
         rolling mechanisms (rattlers, chains, loosely held clusters) keep their spin forever and
         the kinetic criterion could never be met; the quench only removes kinetic energy, so the
         state it leads to is a static equilibrium of the same model (forces and torques
@@ -556,11 +560,11 @@ class Simulation:
 
         def done():
             report = state["report"] = self.equilibrium()
-            if quench_spins and report.kinetic_energy > EQUILIBRIUM_TOLERANCES["kinetic_energy"]:
+            near = report.force <= DRAG_ENGAGE["force"] and report.stress <= DRAG_ENGAGE["stress"]
+            if quench_spins and near and report.kinetic_energy > EQUILIBRIUM_TOLERANCES["kinetic_energy"]:
                 self._core.spins = np.zeros((self.n, 3))
             # decided afresh at every test, the first included: a checkpoint taken while a drag
             # acted carries its rate, which a resumed call without final_drag must not keep
-            near = report.force <= DRAG_ENGAGE["force"] and report.stress <= DRAG_ENGAGE["stress"]
             drag = final_drag / self.dt if final_drag > 0.0 and near and not report.converged else 0.0
             if drag != self._control.get("drag_rate", 0.0):
                 self._set_control(drag_rate=drag)
