@@ -96,7 +96,7 @@ py::dict pair_arrays(const HMSystem& sys, bool contacts_only) {
     j.mutable_data()[q] = sys.list.second[p];
     const PairHistory& h = sys.history[p];
     const bool have_force = p < static_cast<index_t>(sys.touching.size()) && sys.touching[p];
-    const Vec3 f_ij = have_force ? sys.contact_force(p) : Vec3::Zero();
+    const Vec3 f_ij = have_force ? sys.pair_force[p] : Vec3::Zero();
     const Vec3 r = sys.cell.branch(sys.s[sys.list.first[p]], sys.s[sys.list.second[p]]);
     // The normal of the last evaluation, for a pair in contact: the current one (the state is
     // read after a force evaluation at these positions), as the contact loop computes it.

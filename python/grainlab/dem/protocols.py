@@ -239,7 +239,7 @@ def prepare(state: str, n: int = 4000, seed: int = 0, *, stress: float = 1e4, in
         modes, and a drag only overdamps the softest ones.  The N = 4000 DLi, seed 1, with the
         drag: force 1.5e-4 F1 and torque 3.1e-4 F1 D1 from 1.25 M to 1.51 M steps, unchanged.
         From a checkpoint of that run, with neither the drag nor the spin quench at every test
-        (now only when the kinetic criterion fails, :meth:`Simulation.equilibrate`), equilibrium
+        (now only near equilibrium, :meth:`Simulation.equilibrate`), equilibrium
         came 32 k steps later.
     max_steps : budget of each compression stage; a stage not in equilibrium by then raises
         :class:`PreparationError` (with a workdir the checkpoint is kept: raise it and resume).

@@ -516,23 +516,22 @@ class Simulation:
         length (axis 0) is put under stress control at the current sigma_11 and the others are
         fixed, as when a strain-controlled loading path is stopped to record a configuration.
 
-        ``quench_spins``: at each test (every :attr:`SCHEDULE` steps) that finds the pack near
-        equilibrium (as for the drag below: forces below :data:`DRAG_ENGAGE` ``["force"]`` F1,
-        static stress error below ``["stress"]``) and the kinetic criterion failing, all spins
-        are set to zero.  Never earlier: during a compression a quench every few contact periods
-        would act as a rolling resistance the model does not have.  The model has no rolling or twisting resistance, so
-        rolling mechanisms (rattlers, chains, loosely held clusters) keep their spin forever and
-        the kinetic criterion could never be met; the quench only removes kinetic energy, so the
-        state it leads to is a static equilibrium of the same model (forces and torques
-        balanced).  Measured on a 500-grain pack at 10 kPa: 7.4e-7 F1 D1 per grain left after
-        6e5 steps without it (99 % rotational, in rattlers and 2-3 contact grains), equilibrium
-        1100 steps after switching it on.  Only then: a frictional pack whose last imbalance sits
-        on a few grains with a contact at the Coulomb limit must turn them to find its
-        equilibrium, and a quench at every test stopped them each time.  The N = 4000 DLi,
-        seed 1, from one checkpoint (force 1.5e-4 F1, torque 3.1e-4 F1 D1, kinetic energy
-        3e-13 F1 D1 per grain, three grains with a sliding contact carrying the residual):
-        quench at every test, no drag: unchanged after 0.25 M steps; no quench, drag: unchanged
-        after 60 k; neither: equilibrium 32 k steps on.
+        ``quench_spins``: the model has no rolling or twisting resistance, so rolling
+        mechanisms (rattlers, chains, loosely held clusters) keep their spin forever and the
+        kinetic criterion could never be met.  So at each test (every :attr:`SCHEDULE` steps)
+        that finds the pack near equilibrium (as for the drag below: forces below
+        :data:`DRAG_ENGAGE` ``["force"]`` F1, static stress error below ``["stress"]``) with
+        the kinetic criterion failing, all spins are set to zero.  The quench only removes
+        kinetic energy, so the state it leads to is a static equilibrium of the same model.
+        Measured on a 500-grain pack at 10 kPa: 7.4e-7 F1 D1 per grain left after 6e5 steps
+        without it (99 % rotational, in rattlers and 2-3 contact grains), equilibrium 1100 steps
+        after switching it on.  Only then, for two reasons: during a compression a quench every
+        few contact periods acts as a rolling resistance; and a frictional pack whose last
+        imbalance sits on a few grains with a contact at the Coulomb limit must turn them to
+        find its equilibrium.  The N = 4000 DLi, seed 1, from one checkpoint (force 1.5e-4 F1,
+        torque 3.1e-4 F1 D1, kinetic energy 3e-13 F1 D1 per grain): quench at every test, no
+        drag: unchanged after 0.25 M steps; no quench, drag: unchanged after 60 k; neither:
+        equilibrium 32 k steps on.
 
         ``final_drag`` (off by default): while a test finds the pack close to equilibrium
         (forces below :data:`DRAG_ENGAGE` ``["force"]`` F1 and a static stress error below

@@ -84,16 +84,14 @@ class System {
   double time = 0.0;
   index_t steps = 0;
 
-  // Per pair, what the last evaluation gave, for output: the force on j (contact_force, where
+  // Per pair, what the last evaluation gave, for output: the force on j (where
   // `touching`), the total normal force and the sliding flag.  Written only by evaluations with
   // all measures (the last step of run(), every call from Python): the contact loop streams
   // enough memory without them.
+  std::vector<Vec3> pair_force;
   std::vector<double> pair_normal_force;
   std::vector<char> touching, sliding;
   bool outputs_current = false;   // false after a new list (a load) until an evaluation fills them
-  Vec3 contact_force(index_t p) const {
-    return pair_force[p];
-  }
 
   // The per-pair outputs of the stored state, when no evaluation has filled them since the list
   // was installed (a state loaded from a file): each contact evaluated on a copy of its history
@@ -105,32 +103,9 @@ class System {
     const index_t n_pairs = list.size();
 #pragma omp parallel for schedule(static)
     for (index_t p = 0; p < n_pairs; ++p) {
-      const index_t i = list.first[p], j = list.second[p];
-      const Vec3 r = cell.branch(s[i], s[j]);
-      const double sum_r = radius[i] + radius[j];
-      const double dist2 = r.squaredNorm();
-      if (dist2 >= sum_r * sum_r) {
-        touching[p] = 0;
-        continue;
-      }
-      const double dist = std::sqrt(dist2);
-      PairKinematics c;
-      c.n = r * (1.0 / dist);
-      c.overlap = sum_r - dist;
-      c.ri = radius[i];
-      c.rj = radius[j];
-      c.sqrt_d = pair_sqrt_d[p];
-      c.mass = pair_mass[p];
-      c.dv = v[j] - v[i] + eps_dot.cwiseProduct(r);
-      c.wi = w[i];
-      c.wj = w[j];
-      c.dt = 0.0;
-      PairHistory hist = history[p];
-      const PairForce f = law.evaluate(c, hist);
-      pair_force[p] = f.force;
-      pair_normal_force[p] = f.normal_force;
-      touching[p] = 1;
-      sliding[p] = f.sliding;
+      PairHistory copy = history[p];
+      visit_pair(p, list.first[p], list.second[p], 0.0, eps_dot, true, copy,
+                 [](const PairForce&, const Vec3&, const Vec3&, const Vec3&, double) {});
     }
     outputs_current = true;
   }
@@ -190,8 +165,6 @@ class System {
   static constexpr index_t kPairSumGrains = 64;
 
  private:
-  std::vector<Vec3> pair_force;   // the force on j at the last evaluation (where touching)
-
   // The threads' ranges of grains, for a team size and the current list.  Range t holds grains
   // [grain_begin[t], grain_begin[t+1]) and their pairs as first grain; a pair whose second grain
   // lies beyond its first's range is a cross pair, evaluated before the ranges are walked.
@@ -250,15 +223,15 @@ class System {
     ranges.team = team;
   }
 
-  // One pair at the current positions.  Out of contact: its history cleared, nothing else.  In
-  // contact: the law evaluated, the per-pair outputs stored, then on_contact(f, r, n, dv, dist2).
+  // One pair at the current positions, on `hist` (its history, or a copy that refresh_outputs
+  // throws away).  Out of contact: the history cleared.  In contact: the law evaluated, then
+  // on_contact(f, r, n, dv, dist2).  With `outputs`, the per-pair output arrays written too.
   template <class OnContact>
   GRAINLAB_ALWAYS_INLINE void visit_pair(index_t p, index_t i, index_t j, double dt, const Vec3& eps_dot,
-                                         bool outputs, OnContact&& on_contact) {
+                                         bool outputs, PairHistory& hist, OnContact&& on_contact) {
     const Vec3 r = cell.branch(s[i], s[j]);
     const double sum_r = radius[i] + radius[j];
     const double dist2 = r.squaredNorm();
-    PairHistory& hist = history[p];
     if (dist2 >= sum_r * sum_r) {
       if (hist.kt != 0.0) hist = PairHistory{};
       if (outputs) touching[p] = 0;
@@ -350,7 +323,7 @@ class System {
             continue;
           }
         }
-        visit_pair(p, i, j, dt, eps_dot, all_measures, [&](const PairForce& f, const Vec3& r, const Vec3& n, const Vec3& dv,
+        visit_pair(p, i, j, dt, eps_dot, all_measures, history[p], [&](const PairForce& f, const Vec3& r, const Vec3& n, const Vec3& dv,
                                              double dist2) {
           force[i] -= f.force;
           force[j] += f.force;
@@ -385,7 +358,7 @@ class System {
           const index_t p = ranges.cross_pairs[k];
           CrossResult& x = cross_results[k];
           x.touching = false;
-          visit_pair(p, list.first[p], list.second[p], dt, eps_dot, all_measures,
+          visit_pair(p, list.first[p], list.second[p], dt, eps_dot, all_measures, history[p],
                      [&](const PairForce& f, const Vec3& r, const Vec3& n, const Vec3& dv, double dist2) {
                        x.f = f;
                        x.r = r;
