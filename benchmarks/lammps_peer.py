@@ -820,6 +820,76 @@ def dense_packing_throughput(positions, radii, box_lengths, density, E, nu, mu, 
 
 
 # ---------------------------------------------------------------------------
+# Oedometric strain path
+# ---------------------------------------------------------------------------
+
+def oedometric_strain_path(positions, radii, box_lengths, density, E, nu, mu, zeta, dt, skin,
+                           rate, steps, every, velocities=None, spins=None) -> dict:
+    """Compress axis x of a periodic packing at the constant true strain rate ``rate``
+    (eps_dot = -Ldot/L > 0 compresses), y and z fixed, for ``steps`` steps; sample every
+    ``every`` steps.
+
+    ``fix deform 1 x trate -rate remap v``: the box shrinks about its centre and the images'
+    velocities carry the box's rate (``comm_modify vel yes``).  The grains' own velocities
+    start on the affine field ``v_x = -rate (x - x_centre)`` plus the given fluctuations
+    (``velocities``, (N, 3)), so the motion is the same as in our formulation (fluctuating
+    velocity + affine part eps_dot o x carried by the cell) to O(rate^2 x), the affine
+    field's own acceleration, which the contacts do not see.  The contacts start without
+    tangential history (a data file cannot carry it).
+
+    Returns arrays ``step``, ``strain`` (ln L0/L), ``stress`` (N_samples, 3: the contact part
+    of sigma_xx, sigma_yy, sigma_zz from ``compute pressure NULL virial``, compression
+    positive, as ours) and ``contacts`` (pairs with r < Ri + Rj), the initial sample included.
+    """
+    positions = np.asarray(positions, dtype=float)
+    radii = np.asarray(radii, dtype=float)
+    box = np.asarray(box_lengths, dtype=float)
+    n = len(positions)
+    if positions.shape != (n, 3) or radii.shape != (n,) or box.shape != (3,):
+        raise ValueError("positions must be (N, 3), radii (N,), box_lengths (3,)")
+    if steps % every:
+        raise ValueError("steps must be a multiple of every")
+    wrapped = np.mod(positions, box)
+    wrapped[wrapped >= box] = 0.0
+    vel = np.zeros((n, 3)) if velocities is None else np.array(velocities, dtype=float)
+    vel[:, 0] += -float(rate) * (wrapped[:, 0] - 0.5 * box[0])
+    omega = np.zeros((n, 3)) if spins is None else np.asarray(spins, dtype=float)
+    workdir = tempfile.mkdtemp(prefix="lammps_oedometric_")
+    try:
+        data_path = os.path.join(workdir, "packing.data")
+        _write_data_file(data_path, wrapped, radii, box, density, np.column_stack([vel, omega]))
+        lmp = _new_lammps()
+        try:
+            _common_header(lmp, "p p p")
+            lmp.command(f"read_data {data_path}")
+            lmp.command(f"neighbor {_num(skin)} bin")
+            lmp.command("neigh_modify delay 0 every 1 check yes")
+            _pair_and_integrator(lmp, E, nu, mu, zeta, dt)
+            lmp.command(f"fix oedometric all deform 1 x trate {_num(-float(rate))} remap v")
+            lmp.command("compute contact_virial all pressure NULL virial")
+            lmp.command("compute contacts_atom all contact/atom")
+            lmp.command("compute contacts all reduce sum c_contacts_atom")
+            # One run: fix deform measures its strain from the run's first step, so a chain of
+            # short runs would restart the box from L0 each time.
+            samples = os.path.join(workdir, "samples.txt")
+            lmp.command("variable box_x equal lx")
+            lmp.command(f"fix samples all ave/time {int(every)} 1 {int(every)} c_contact_virial[1] "
+                        f"c_contact_virial[2] c_contact_virial[3] c_contacts v_box_x file {samples} format ' %.17g'")
+            lmp.command("thermo 0")
+            lmp.command(f"run {int(steps)}")
+            version_text = str(lmp.version())
+        finally:
+            lmp.close()     # closes (flushes) the samples file
+        table = np.loadtxt(samples, comments="#", ndmin=2)
+        out = {"step": table[:, 0].astype(int), "strain": np.log(box[0] / table[:, 5]),
+               "stress": table[:, 1:4], "contacts": np.rint(table[:, 4] / 2).astype(int),
+               "lammps_version": version_text}
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+    return out
+
+
+# ---------------------------------------------------------------------------
 # Self-check
 # ---------------------------------------------------------------------------
 

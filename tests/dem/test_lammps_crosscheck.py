@@ -77,3 +77,54 @@ def test_frictional_oblique_impact_with_spin_matches_lammps(lammps_peer):
     # the tangential force was really exercised (a third of the normal peak at least)
     tangential = np.linalg.norm(theirs[:, 1:], axis=1)
     assert tangential.max() > 0.3 * 0.3 * np.abs(theirs[:, 0]).max()
+
+
+def _load_benchmark(name):
+    path = _PEER.parent / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_oedometric_strain_path_matches_lammps_to_first_order_in_the_time_step(lammps_peer, dhi_workdir):
+    """A periodic pack compressed along x at a constant strain rate, y and z fixed, friction on:
+    the deforming cell, the affine motion and the stress (4.6) against ``fix deform ... remap v``.
+
+    Start: the 150-grain DHi state (frictionless equilibrium, so no tangential history to lose
+    in LAMMPS's data file), then mu = 0.3, undamped (both Coulomb caps coincide).  LAMMPS moves
+    its box at the end of a step (fix deform, end_of_step), so the pairs across the x boundary
+    see the image offset of the previous step, off by eps_dot L1 dt: a difference D(dt) of first
+    order in dt (we take the images of the current cell).  Checked: the step-0 stresses agree to
+    round-off; D halves with dt (the second-order remainder moves the ratio by a few %); and the
+    Richardson limit 2 D(dt/2) - D(dt), what is left at dt -> 0, is within the lever-arm
+    difference 3 h_max / R of the two-grain test.
+    """
+    _, prep = dhi_workdir
+    sim0 = prep.simulation
+    study = _load_benchmark("study_k0_lammps")
+    material = sim0.material.replace(mu=0.3, damping_ratio=0.0)
+    rate, dt0 = 0.5, 1e-7
+    differences, contacts = [], []
+    for dt, steps in ((dt0, 4000), (dt0 / 2, 8000)):
+        ours = study.grainlab_path(sim0, material, dt, sim0.skin, rate, steps, steps // 4)
+        theirs = lammps_peer.oedometric_strain_path(
+            sim0.positions, sim0.radii, sim0.cell, material.density, material.E, material.nu, material.mu, 0.0,
+            dt, sim0.skin, rate, steps, steps // 4, velocities=sim0.velocities, spins=sim0.spins)
+        # L1(t): LAMMPS's exp(-eps_dot t) against our stepwise integration of Ldot = -eps_dot L
+        np.testing.assert_allclose(ours["strain"], theirs["strain"], rtol=rate * dt, atol=0)
+        differences.append(ours["stress"] - theirs["stress"])
+        contacts.append((ours["contacts"], theirs["contacts"]))
+        scale = np.abs(theirs["stress"]).max()
+    d1, d2 = differences
+    assert theirs["stress"][-1, 0] > 3 * theirs["stress"][0, 0]          # a real compression
+    np.testing.assert_allclose(d1[0], 0.0, atol=1e-12 * scale)         # same state, summed in another order
+    lag = np.abs(d1).max()
+    assert lag > 1e-6 * scale                                            # the box lag is resolved
+    assert 0.45 < np.abs(d2).max() / lag < 0.55                          # first order in dt
+    h_max = max(ours["max_overlap"])
+    tol = 3 * h_max / sim0.radii.min()
+    assert 1e-6 < tol < 1e-2
+    np.testing.assert_allclose(2 * d2 - d1, 0.0, atol=tol * scale)      # the dt -> 0 limit
+    for ours_z, theirs_z in contacts:                                    # the same contact network
+        np.testing.assert_array_equal(ours_z, theirs_z)

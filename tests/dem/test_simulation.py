@@ -174,6 +174,24 @@ def test_fixed_time_step_above_stability_limit_is_refused(rng):
         dem.Simulation(packing, material, skin=skin, time_step=auto.dt * 100)
 
 
+def test_constructing_a_simulation_lets_no_time_elapse():
+    # An overlapping pair sliding tangentially: building the Simulation evaluates the forces of
+    # the given state, whatever the time step.  With a fixed step the tangential spring used to
+    # take one increment K_T v_t dt before the first step; that increment belongs to the step.
+    material = dem.Material(mu=0.3, damping_ratio=0.0)
+    v = np.array([[0.0, -0.05, 0.0], [0.0, 0.05, 0.0]])
+    automatic = pair(material, overlap=1e-6, velocities=v)
+    fixed = pair(material, overlap=1e-6, velocities=v, time_step=automatic.dt)
+    for sim in (automatic, fixed):
+        assert np.all(sim.contacts()["tangential_force"] == 0.0)
+    np.testing.assert_array_equal(fixed.forces, automatic.forces)
+    # and the first step of both is the same step
+    automatic.run(steps=1)
+    fixed.run(steps=1)
+    np.testing.assert_array_equal(fixed.forces, automatic.forces)
+    assert np.abs(fixed.contacts()["tangential_force"]).max() > 0
+
+
 def test_vtu_export_round_trip(rng, tmp_path):
     import meshio
     packing, material, skin = agitated_crystal(rng)

@@ -148,7 +148,9 @@ class Simulation:
             self._restore_contacts(self._to_storage(packing.contacts))
         else:
             self._core.rebuild()
-        self._core.compute_forces(self.dt)
+        # dt = 0: the forces of the given state, no time elapsed (a fixed step would add one
+        # tangential increment v_t dt from the initial velocities before the first step)
+        self._core.compute_forces(0.0)
         if self._fixed_dt is None:
             self.dt = self._automatic_time_step()
         self._check_time_step()
