@@ -119,6 +119,35 @@ def test_mobilisation():
     np.testing.assert_allclose(r, [1.0, 0.5, 0.0])
 
 
+def test_stress_parts_of_one_contact():
+    # a contact along e1 (branch 1 mm) with F_N = 2 N and F_T = 0.3 N along e2, in a unit cell
+    net = network([[1.0, 0, 0]], [2.0], np.array([[0, 0.3, 0]]))
+    normal, tangential = net.stress_parts()
+    expected_n, expected_t = np.zeros((3, 3)), np.zeros((3, 3))
+    expected_n[0, 0] = 2.0 * 1e-3
+    expected_t[1, 0] = 0.3 * 1e-3           # F_T (x) l: force component 2, branch component 1
+    np.testing.assert_array_equal(normal, expected_n)
+    np.testing.assert_array_equal(tangential, expected_t)
+
+
+def test_stress_parts_add_up_to_the_engines_contact_stress(rng):
+    """A frictional crystal agitated until its contacts slide: the two parts, summed here over
+    the network, add up to the stress the C++ pair loop sums (another order: round-off), and
+    the tangential part is really there."""
+    from .helpers import agitated_crystal
+    packing, material, skin = agitated_crystal(rng, mu=0.3, zeta=0.5)
+    sim = dem.Simulation(packing, material, skin=skin)
+    sim.run(steps=300)
+    net = dem.network.contact_network(sim)
+    normal, tangential = net.stress_parts()
+    scale = np.abs(net.stress).max()
+    np.testing.assert_allclose(normal + tangential, net.stress, rtol=0, atol=1e-12 * scale)
+    assert np.abs(tangential).max() > 1e-3 * scale
+    st = ms.internal_state(sim)
+    lateral = 0.5 * (normal[1, 1] + normal[2, 2]) / normal[0, 0]
+    assert st.K0_normal == pytest.approx(lateral, rel=1e-14)
+
+
 def test_internal_state_of_the_fcc_crystal():
     """Compressed FCC: z = z* = 12, no rattler, K0 = 1, c~2 = f~2 = 0, A4 = (1/6 - 1/5 ...)
     from its 6 directions, <F_N> by (4.8) exact up to |r| = D (h / D = 1e-4)."""
@@ -127,6 +156,7 @@ def test_internal_state_of_the_fcc_crystal():
     st = ms.internal_state(p, dem.Material())
     assert st.coordination == pytest.approx(12) and st.coordination_star == pytest.approx(12)
     assert st.rattler_fraction == 0 and st.K0 == pytest.approx(1.0, abs=1e-12)
+    assert st.K0_normal == pytest.approx(1.0, abs=1e-12)   # frictionless: all of the stress
     assert abs(st.c2) < 1e-14 and np.isnan(st.f2)          # only 2 of the 10 |n1| bins hold contacts
     assert abs(st.f2_first_order) < 1e-12 and st.K0_estimate == pytest.approx(1.0, abs=1e-10)
     # 6 directions (+-1, +-1, 0)/sqrt 2 ...: <n1^4> = 1/6, <n1^2> = 1/3 -> A4 = (1/6 - 1/5) 315/64

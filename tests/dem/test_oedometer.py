@@ -126,8 +126,15 @@ def test_a_cycle_continues_a_finished_loading_bit_for_bit(small_run, tmp_path):
     # straight SMALL run, and the loading's records taken over as they are (no stop redone).
     loading = tmp_path / "loading.h5"
     run_program(DATA, LoadingProgram((2e4,), name="small loading"), loading)
+    with h5py.File(loading, "r+") as f:            # as written before K0_normal was measured
+        for k in ("000", "001"):
+            record = json.loads(f[f"records/{k}"].attrs["record"])
+            del record["measures"]["K0_normal"]
+            f[f"records/{k}"].attrs["record"] = json.dumps(record)
     out = tmp_path / "cycle.h5"
     result = run_program(None, SMALL, out, continue_from=loading)
+    k0_normal = read_run(out)["summary"]["K0_normal"]
+    assert np.isnan(k0_normal[:2]).all() and 0 < k0_normal[2] < 2      # old records: nan, the new one measured
     reference = small_run[0]
     with h5py.File(out) as a, h5py.File(reference) as b, h5py.File(loading) as c:
         for k in ("000", "001", "002"):

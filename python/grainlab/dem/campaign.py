@@ -89,7 +89,8 @@ def prepare_task(directory: str, state: str, n: int, seed: int, options: dict, t
     sim = prep.simulation
     st = internal_state(sim, min_contacts=4 if sim.friction == 0 else 2)
     measures = {"Phi": st.solid_fraction, "z": st.coordination, "z_star": st.coordination_star,
-                "x0": st.rattler_fraction, "K0": st.K0, "c2": st.c2, "f2": st.f2, "f2_first_order": st.f2_first_order,
+                "x0": st.rattler_fraction, "K0": st.K0, "K0_normal": st.K0_normal, "c2": st.c2, "f2": st.f2,
+                "f2_first_order": st.f2_first_order,
                 "K0_estimate": st.K0_estimate, "K0_estimate_first_order": st.K0_estimate_first_order,
                 "sigma1": float(st.stress[0, 0]), **three_contact_rattlers(sim)}
     sim.save(final, overwrite=True)

@@ -161,6 +161,7 @@ class InternalState:
     Z13: float
     force_pdf: tuple               # (bin edges in f = F_N / <F_N>, density)
     K0: float                      # sigma_2 / sigma_1 (mean lateral)
+    K0_normal: float               # the same ratio of the normal forces' part of the stress
     c2: float                      # (4.12)
     A2: float
     A4: float
@@ -192,6 +193,7 @@ def internal_state(state, material=None, *, axis: int = 0, min_contacts: int = 2
     z = kept.coordination()                      # force-carrying contacts: z* = z / (1 - x0)
     z_star = 2.0 * kept.size / max(1, int(np.sum(~rattler)))
     sigma = net.stress
+    sigma_normal, _ = net.stress_parts()
     p = float(np.trace(sigma) / 3.0)
     fab = fabric_legendre(kept.normal, axis)
     try:
@@ -209,7 +211,9 @@ def internal_state(state, material=None, *, axis: int = 0, min_contacts: int = 2
         rattler_fraction=x0, mean_normal_force=float(np.mean(kept.normal_force)),
         mean_normal_force_estimate=float(np.pi * np.mean(dia**3) * p / (z * phi * np.mean(dia))),
         Z2=float(force_moments(kept, 2.0)), Z13=float(force_moments(kept, 1.0 / 3.0)), force_pdf=(edges, density),
-        K0=float(np.mean([sigma[a, a] for a in lateral]) / sigma[axis, axis]), c2=fab["c2"], A2=fab["A2"],
+        K0=float(np.mean([sigma[a, a] for a in lateral]) / sigma[axis, axis]),
+        K0_normal=float(np.mean([sigma_normal[a, a] for a in lateral]) / sigma_normal[axis, axis]),
+        c2=fab["c2"], A2=fab["A2"],
         A4=fab["A4"], f2=f2, f2_first_order=f2_first,
         K0_estimate=k0_estimate(fab["c2"], f2 if np.isfinite(f2) else f2_first),
         K0_estimate_first_order=k0_estimate(fab["c2"], f2_first),

@@ -58,6 +58,14 @@ class ContactNetwork:
         """z = 2 N_c / N over all grains of the cell, N_c the contacts of this network."""
         return 2.0 * self.size / self.n_grains
 
+    def stress_parts(self) -> tuple[np.ndarray, np.ndarray]:
+        """The contact stress (4.6) split into what the normal and the tangential forces carry:
+        (sum F_N n (x) l, sum F_T (x) l) / V, with the engine's normal force (damping included),
+        so the two add up to :attr:`stress`.  The thesis's (4.17) neglects the second."""
+        normal = np.einsum("k,ka,kb->ab", self.dem_normal_force, self.normal, self.branch) / self.volume
+        tangential = np.einsum("ka,kb->ab", self.tangential_force, self.branch) / self.volume
+        return normal, tangential
+
     def effective_diameter(self) -> np.ndarray:
         """d_ij = 4 R_i R_j / (R_i + R_j) of (4.2)."""
         ri, rj = self.radii[self.i], self.radii[self.j]

@@ -180,7 +180,7 @@ def record_measures(sim: Simulation, axis: int = 0) -> tuple[dict, dict]:
     kept = net.subset(~rattler[net.i] & ~rattler[net.j])
     scalars = {k: float(getattr(st, k)) for k in (
         "solid_fraction", "void_ratio", "coordination", "coordination_star", "rattler_fraction",
-        "mean_normal_force", "mean_normal_force_estimate", "Z2", "Z13", "K0", "c2", "A2", "A4", "f2",
+        "mean_normal_force", "mean_normal_force_estimate", "Z2", "Z13", "K0", "K0_normal", "c2", "A2", "A4", "f2",
         "f2_first_order", "K0_estimate", "K0_estimate_first_order", "sliding_fraction", "nearly_sliding_fraction")}
     scalars["sigma1"] = float(st.stress[axis, axis])
     scalars["stiffness_level"] = sim.material.stiffness_level(scalars["sigma1"])
@@ -404,8 +404,10 @@ def _assemble(output: Path, record_files, spec, overwrite) -> RunResult:
             for key in _SUMMARY_KEYS:
                 summary.create_dataset(key, data=np.array([r[key] for r in records], dtype=float))
             summary.create_dataset("branch", data=np.array([r["branch"] for r in records], dtype="S9"))
-            for key in records[0]["measures"]:
-                summary.create_dataset(key, data=np.array([r["measures"][key] for r in records], dtype=float))
+            # records taken over or resumed from an older version may lack a newer measure: nan
+            keys = list(dict.fromkeys(k for r in records for k in r["measures"]))
+            for key in keys:
+                summary.create_dataset(key, data=np.array([r["measures"].get(key, np.nan) for r in records], dtype=float))
         if output.exists() and not overwrite:
             raise FileExistsError(f"{output} appeared while the run was finishing; the records stay in the workdir")
         os.replace(tmp, output)
