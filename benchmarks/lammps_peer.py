@@ -824,7 +824,7 @@ def dense_packing_throughput(positions, radii, box_lengths, density, E, nu, mu, 
 # ---------------------------------------------------------------------------
 
 def oedometric_strain_path(positions, radii, box_lengths, density, E, nu, mu, zeta, dt, skin,
-                           rate, steps, every, velocities=None, spins=None) -> dict:
+                           rate, steps, every, velocities=None, spins=None, *, remap: str = "v") -> dict:
     """Compress axis x of a periodic packing at the constant true strain rate ``rate``
     (eps_dot = -Ldot/L > 0 compresses), y and z fixed, for ``steps`` steps; sample every
     ``every`` steps.
@@ -836,6 +836,12 @@ def oedometric_strain_path(positions, radii, box_lengths, density, E, nu, mu, ze
     velocity + affine part eps_dot o x carried by the cell) to O(rate^2 x), the affine
     field's own acceleration, which the contacts do not see.  The contacts start without
     tangential history (a data file cannot carry it).
+
+    ``remap="x"`` is *not* our model, it is there to test a hypothesis: ``fix deform ... remap x``
+    moves the grains affinely with the box and leaves their velocities (started without the
+    affine field) and the images' velocities fluctuating only, so the contacts' tangential
+    springs and dashpots see the fluctuating relative motion alone and miss the affine part
+    eps_dot o r_ij of it.
 
     Returns arrays ``step``, ``strain`` (ln L0/L), ``stress`` (N_samples, 3: the contact part
     of sigma_xx, sigma_yy, sigma_zz from ``compute pressure NULL virial``, compression
@@ -852,7 +858,10 @@ def oedometric_strain_path(positions, radii, box_lengths, density, E, nu, mu, ze
     wrapped = np.mod(positions, box)
     wrapped[wrapped >= box] = 0.0
     vel = np.zeros((n, 3)) if velocities is None else np.array(velocities, dtype=float)
-    vel[:, 0] += -float(rate) * (wrapped[:, 0] - 0.5 * box[0])
+    if remap not in ("v", "x"):
+        raise ValueError(f"remap must be 'v' or 'x', not {remap!r}")
+    if remap == "v":
+        vel[:, 0] += -float(rate) * (wrapped[:, 0] - 0.5 * box[0])
     omega = np.zeros((n, 3)) if spins is None else np.asarray(spins, dtype=float)
     workdir = tempfile.mkdtemp(prefix="lammps_oedometric_")
     try:
@@ -865,7 +874,7 @@ def oedometric_strain_path(positions, radii, box_lengths, density, E, nu, mu, ze
             lmp.command(f"neighbor {_num(skin)} bin")
             lmp.command("neigh_modify delay 0 every 1 check yes")
             _pair_and_integrator(lmp, E, nu, mu, zeta, dt)
-            lmp.command(f"fix oedometric all deform 1 x trate {_num(-float(rate))} remap v")
+            lmp.command(f"fix oedometric all deform 1 x trate {_num(-float(rate))} remap {remap}")
             lmp.command("compute contact_virial all pressure NULL virial")
             lmp.command("compute contacts_atom all contact/atom")
             lmp.command("compute contacts all reduce sum c_contacts_atom")

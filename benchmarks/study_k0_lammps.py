@@ -105,7 +105,10 @@ def main(argv=None):
     ap.add_argument("--every", type=int, default=1000, help="steps between samples")
     ap.add_argument("--zeta", type=float, default=0.9, help="normal damping ratio in both codes")
     ap.add_argument("--dt", type=float, default=1.0e-7, help="time step, s (both codes)")
-    ap.add_argument("--codes", default="grainlab,lammps")
+    ap.add_argument("--codes", default="grainlab,lammps",
+                    help="grainlab, lammps, and lammps_remap_x: LAMMPS with fix deform ... remap x, whose "
+                         "tangential springs miss the affine part of the relative motion (a hypothesis test, "
+                         "not the thesis's model)")
     ap.add_argument("--out", type=Path, help="JSON file for the full curves")
     args = ap.parse_args(argv)
     grainlab.set_num_threads(1)
@@ -124,14 +127,15 @@ def main(argv=None):
         t = time.perf_counter()
         if code == "grainlab":
             path = grainlab_path(sim0, material, args.dt, sim0.skin, args.rate, steps, args.every)
-        elif code == "lammps":
+        elif code in ("lammps", "lammps_remap_x"):
             import lammps_peer
             if not lammps_peer.available():
                 print("# LAMMPS not available: pip install 'lammps[mpi]'", file=sys.stderr)
                 continue
             path = lammps_peer.oedometric_strain_path(
                 sim0.positions, sim0.radii, sim0.cell, m.density, m.E, m.nu, m.mu, args.zeta, args.dt,
-                sim0.skin, args.rate, steps, args.every, velocities=sim0.velocities, spins=sim0.spins)
+                sim0.skin, args.rate, steps, args.every, velocities=sim0.velocities, spins=sim0.spins,
+                remap="x" if code == "lammps_remap_x" else "v")
         else:
             raise SystemExit(f"unknown code {code!r}")
         wall = time.perf_counter() - t

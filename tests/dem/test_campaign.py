@@ -87,7 +87,8 @@ def test_the_report_tables_the_preparations(campaign, tmp_path):
         assert np.nanmax(run["agreement"]) < 1e-9 and np.all(np.array(run["C11"]) > 0)
     assert "fig_4_14_K0_vs_C12_C11_cycle-31p62kPa.png" in names
     assert {"table_4_1.md", "fig_4_2_solid_fraction_cycle-31p62kPa.png", "fig_4_6_K0_cycle-31p62kPa.png",
-            "fig_4_21_cycle_K0_cycle-31p62kPa.png", "fig_4_1_z_of_gap.png"} <= names
+            "fig_4_21_cycle_K0_cycle-31p62kPa.png", "fig_4_1_z_of_gap.png",
+            "fig_4_6_K0_normal_forces_cycle-31p62kPa.png"} <= names
     assert all((tmp_path / "report" / n).stat().st_size > 0 for n in names)
 
 

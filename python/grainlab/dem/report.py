@@ -232,6 +232,9 @@ def write_report(directory, output=None, moduli: bool = False, more_preparations
             ("creep_strain", [("creep_strain", "axial strain of the equilibration", None),
                               ("z_after", "z after equilibration", "z_before")], "equilibration at the stops"),
         ]
+        if all("K0_normal" in c for c in loading.values()):     # runs made before the measure lack it
+            specs.append(("fig_4_6_K0_normal_forces", [("K0", r"$K_0$", None), ("K0_normal", r"$K_0$ of the normal forces", None)],
+                          "K0 with and without the tangential forces' share"))
         for name, panels, title in specs:
             path = out / f"{name}_{tag}.png"
             plots.figure_panels(loading, panels, path, f"{title} ({prog}, loading)", unloading=False)
