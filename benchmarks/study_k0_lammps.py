@@ -114,8 +114,7 @@ def main(argv=None):
     grainlab.set_num_threads(1)
 
     sim0 = start_state(args.run_file, args.record)
-    material = sim0.material.replace(damping_ratio=args.zeta)
-    m = material
+    m = sim0.material.replace(damping_ratio=args.zeta)
     steps = int(math.ceil(args.strain / (args.rate * args.dt) / args.every - 1e-9)) * args.every
     common = {"study": "k0_lammps", "run_file": str(args.run_file), "record": args.record, "n": sim0.n,
               "rate": args.rate, "dt": args.dt, "steps": steps, "zeta": args.zeta, "mu": m.mu,
@@ -126,7 +125,7 @@ def main(argv=None):
     for code in args.codes.split(","):
         t = time.perf_counter()
         if code == "grainlab":
-            path = grainlab_path(sim0, material, args.dt, sim0.skin, args.rate, steps, args.every)
+            path = grainlab_path(sim0, m, args.dt, sim0.skin, args.rate, steps, args.every)
         elif code in ("lammps", "lammps_remap_x"):
             import lammps_peer
             if not lammps_peer.available():

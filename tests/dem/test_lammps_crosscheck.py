@@ -21,13 +21,19 @@ import grainlab.dem as dem
 _PEER = Path(__file__).resolve().parents[2] / "benchmarks" / "lammps_peer.py"
 
 
+def _load_benchmark(name):
+    """A script of benchmarks/ as a module (they are not a package)."""
+    spec = importlib.util.spec_from_file_location(name, _PEER.parent / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 @pytest.fixture(scope="module")
 def lammps_peer():
     if not _PEER.exists():
         pytest.skip("benchmarks/lammps_peer.py not in this tree")
-    spec = importlib.util.spec_from_file_location("lammps_peer", _PEER)
-    peer = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(peer)
+    peer = _load_benchmark("lammps_peer")
     if not peer.available():
         pytest.skip("LAMMPS Python module not installed (pip install 'lammps[mpi]')")
     return peer
@@ -77,14 +83,6 @@ def test_frictional_oblique_impact_with_spin_matches_lammps(lammps_peer):
     # the tangential force was really exercised (a third of the normal peak at least)
     tangential = np.linalg.norm(theirs[:, 1:], axis=1)
     assert tangential.max() > 0.3 * 0.3 * np.abs(theirs[:, 0]).max()
-
-
-def _load_benchmark(name):
-    path = _PEER.parent / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def test_oedometric_strain_path_matches_lammps_to_first_order_in_the_time_step(lammps_peer, dhi_workdir):

@@ -202,6 +202,9 @@ def internal_state(state, material=None, *, axis: int = 0, min_contacts: int = 2
         f2 = float("nan")
     f2_first = force_anisotropy(kept, axis, method="first_order")
     lateral = [a for a in range(3) if a != axis]
+
+    def lateral_ratio(stress):              # K0: the mean lateral over the axial component
+        return float(np.mean([stress[a, a] for a in lateral]) / stress[axis, axis])
     mu = sim.material.mu
     mob = mobilisation(kept, mu) if mu > 0 else np.zeros(kept.size)
     f = kept.normal_force / np.mean(kept.normal_force)
@@ -211,8 +214,7 @@ def internal_state(state, material=None, *, axis: int = 0, min_contacts: int = 2
         rattler_fraction=x0, mean_normal_force=float(np.mean(kept.normal_force)),
         mean_normal_force_estimate=float(np.pi * np.mean(dia**3) * p / (z * phi * np.mean(dia))),
         Z2=float(force_moments(kept, 2.0)), Z13=float(force_moments(kept, 1.0 / 3.0)), force_pdf=(edges, density),
-        K0=float(np.mean([sigma[a, a] for a in lateral]) / sigma[axis, axis]),
-        K0_normal=float(np.mean([sigma_normal[a, a] for a in lateral]) / sigma_normal[axis, axis]),
+        K0=lateral_ratio(sigma), K0_normal=lateral_ratio(sigma_normal),
         c2=fab["c2"], A2=fab["A2"],
         A4=fab["A4"], f2=f2, f2_first_order=f2_first,
         K0_estimate=k0_estimate(fab["c2"], f2 if np.isfinite(f2) else f2_first),

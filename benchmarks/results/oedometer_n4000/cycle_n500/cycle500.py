@@ -1,4 +1,5 @@
-"""A full thesis cycle (10 kPa -> 31.6 MPa at I = 1e-5 -> 10 kPa at I = 1e-6) of a fresh N = 500 preparation."""
+"""A thesis program (default: the full cycle 10 kPa -> 31.6 MPa at I = 1e-5 -> 10 kPa at I = 1e-6;
+or a partial one, e.g. cycle:316.2kPa) on a fresh preparation: cycle500.py STATE N SEED [PROGRAM]."""
 import json, sys, time
 import grainlab
 from grainlab.dem import protocols
@@ -12,6 +13,7 @@ if state.startswith("DL"):      # the DL stages start from the finished DHi stag
     protocols.share_dhi_stages(f"/work/dlexp/cyc500/DHi_n{n}_s{seed}.prep", base + ".prep")
 prep = protocols.prepare(state, n, seed, workdir=base + ".prep", progress=False)
 log(f"prepared {state}: {prep.steps} steps")
-res = run_program(prep.simulation, "cycle", base + "_cycle.h5", progress=False, log=log,
+prog = sys.argv[4] if len(sys.argv) > 4 else "cycle"
+res = run_program(prep.simulation, prog, base + "_" + prog.replace(":", "-") + ".h5", progress=False, log=log,
                   metadata={"state": state, "n": n, "seed": seed})
 print(json.dumps({"state": state, "n": n, "wall_s": time.perf_counter() - t0, "steps": res.steps}), flush=True)

@@ -22,11 +22,10 @@ for k in range(n):
         sim.zero_velocities()      # a barely touching pair still closing: its dashpot, not elasticity
         at_rest = True
         m = dem.elastic_moduli(sim, verify=False)
-    C = m.C
-    sig = m.stress
-    s1, s2 = sig[0, 0], 0.5 * (sig[1, 1] + sig[2, 2])
-    rows.append({"record": k, "sigma1": float(s1), "sigma2": float(s2), "K0": float(s2 / s1),
-                 "C12_over_C11": float(0.5 * (C[0, 1] + C[0, 2]) / C[0, 0]), "C11": float(C[0, 0]), "at_rest": at_rest, "wall_s": time.perf_counter() - t})
+    ti = m.ti                           # C12: the mean of C12 and C13
+    s1 = float(m.stress[0, 0])
+    rows.append({"record": k, "sigma1": s1, "sigma2": m.K0 * s1, "K0": m.K0,
+                 "C12_over_C11": ti.C12 / ti.C11, "C11": ti.C11, "at_rest": at_rest, "wall_s": time.perf_counter() - t})
 for a, b in zip(rows[:-1], rows[1:]):
     a["path_dsigma2_dsigma1"] = (b["sigma2"] - a["sigma2"]) / (b["sigma1"] - a["sigma1"])
 print(json.dumps({"run": path, "rows": rows}))
