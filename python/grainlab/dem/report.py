@@ -251,6 +251,15 @@ def write_report(directory, output=None, moduli: bool = False, more_preparations
                 path = out / f"{name}_{tag}.png"
                 plots.figure_panels(curves, panels, path, f"{title} ({prog}; dashed: unloading)")
                 files.append(path)
+        if any(np.max(np.asarray(c.get("cycle", [0]))) > 0 for c in curves.values()):
+            for name, panels, title in [
+                ("fig_4_24_repeated_cycles_phi_z", [("solid_fraction", r"$\Phi$", None), ("coordination", "z", None)],
+                 "Fig. 4.24"),
+                ("fig_4_25_repeated_cycles_K0", [("K0", r"$K_0$", None)], "Fig. 4.25"),
+            ]:
+                path = out / f"{name}_{tag}.png"
+                plots.figure_panels(curves, panels, path, f"{title} ({prog}; dashed: unloading, thin: reloading)")
+                files.append(path)
     if data["initial"]:
         init = data["initial"]
         for name, args in [

@@ -22,15 +22,21 @@ def _finish(fig, path):
     return fig
 
 
-def _branches(c):
+def _pieces(c):
+    """The curve cut where the branch changes, in record order: [(record indices, unloading,
+    cycle)].  Each piece after the first starts at the last record of the one before (an
+    unloading at the peak it comes down from, a reloading where the unloading ended), so the
+    pieces join; the repeated cycles of Figs. 4.24-4.25 are drawn as the path they are."""
     b = np.asarray(c["branch"])
-    load = (b == "loading") | (b == "initial")
-    # unloading curves start at the peak they come down from
-    unload = b == "unloading"
-    if unload.any():
-        first = int(np.argmax(unload))
-        unload[first - 1] = True
-    return load, unload
+    cycle = np.asarray(c.get("cycle", np.zeros(b.size)))
+    cycle = cycle.astype(int) if cycle.size == b.size else np.zeros(b.size, int)
+    down = b == "unloading"
+    pieces, start = [], 0
+    for k in range(1, b.size + 1):
+        if k == b.size or down[k] != down[k - 1]:
+            pieces.append((np.arange(start - 1 if pieces else start, k), bool(down[k - 1]), int(cycle[k - 1])))
+            start = k
+    return pieces
 
 
 def plot_versus_stress(curves, quantity: str, ylabel: str, ax=None, estimate: str | None = None,
@@ -40,23 +46,23 @@ def plot_versus_stress(curves, quantity: str, ylabel: str, ax=None, estimate: st
     plt = _pyplot()
     if ax is None:
         _, ax = plt.subplots(figsize=(5, 3.6))
+    estimates = [] if estimate is None else [estimate] if isinstance(estimate, str) else list(estimate)
     for state, c in curves.items():
-        load, unload = _branches(c)
         colour = COLOURS.get(state)
         s = np.asarray(c["sigma1"]) / 1e3
         y = np.asarray(c[quantity])
         err = np.asarray(c.get(quantity + "_std", np.zeros_like(y)))
-        ax.errorbar(s[load], y[load], yerr=err[load], color=colour, marker="o", ms=4, lw=1.2, capsize=2,
-                    label=state)
-        if unloading and unload.any():
-            ax.errorbar(s[unload], y[unload], yerr=err[unload], color=colour, marker="o", ms=4, mfc="white",
-                        ls="--", lw=1.0, capsize=2)
-        estimates = [] if estimate is None else [estimate] if isinstance(estimate, str) else list(estimate)
-        for est, (ls, marker) in zip(estimates, [(":", "x"), ("-.", "+")]):
-            e = np.asarray(c[est])
-            ax.plot(s[load], e[load], color=colour, ls=ls, marker=marker, ms=4, lw=1.0)
-            if unloading and unload.any():
-                ax.plot(s[unload], e[unload], color=colour, ls=ls, marker=marker, ms=4, lw=1.0)
+        labelled = False
+        for idx, down, cycle in _pieces(c):
+            if down and not unloading:
+                continue
+            # first loading solid; reloadings solid and thinner; unloadings dashed, open markers
+            style = dict(ls="--", lw=1.0, mfc="white") if down else dict(ls="-", lw=1.2 if cycle == 0 else 0.8)
+            ax.errorbar(s[idx], y[idx], yerr=err[idx], color=colour, marker="o", ms=4, capsize=2,
+                        label=None if labelled else state, **style)
+            labelled = True
+            for est, (ls, marker) in zip(estimates, [(":", "x"), ("-.", "+")]):
+                ax.plot(s[idx], np.asarray(c[est])[idx], color=colour, ls=ls, marker=marker, ms=4, lw=1.0)
     ax.set_xscale("log")
     if logy:
         ax.set_yscale("log")
