@@ -49,7 +49,8 @@ def start_state(run_file, record: int):
     return dem.Simulation.load(run_file, group=f"records/{record:03d}")
 
 
-def grainlab_path(sim0, material, dt, skin, rate, steps, every):
+def grainlab_path(sim0, material, dt, skin, rate, steps, every, extra=None):
+    """The oedometric path in grainlab; ``extra(sim, out)`` may add its own samples to ``out``."""
     sim = dem.Simulation(sim0.packing(with_contacts=False), material, skin=skin, time_step=dt)
     # The first half-kick uses the forces of step 0: recompute them with the cell already moving,
     # as LAMMPS's grains start on the affine field (the dashpots see the affine approach speed).
@@ -69,6 +70,8 @@ def grainlab_path(sim0, material, dt, skin, rate, steps, every):
         c = sim.contacts()
         overlap = radii[c["i"]] + radii[c["j"]] - np.linalg.norm(c["branch"], axis=1)
         out["max_overlap"].append(float(overlap.max()) if len(overlap) else 0.0)
+        if extra is not None:
+            extra(sim, out)
 
     sample()
     for _ in range(steps // every):

@@ -31,7 +31,7 @@ sys.path.insert(0, str(HERE))
 import grainlab  # noqa: E402
 import grainlab.dem as dem  # noqa: E402
 from common import emit  # noqa: E402
-from study_k0_lammps import at_stresses, start_state  # noqa: E402
+from study_k0_lammps import at_stresses, grainlab_path, start_state  # noqa: E402
 
 
 def parse_variant(text: str, material: dem.Material, rate: float):
@@ -50,34 +50,17 @@ def parse_variant(text: str, material: dem.Material, rate: float):
     return material, rate * factor, factor
 
 
-def strain_path(sim0, material, dt, rate, steps, every):
-    """The oedometric path from sim0's configuration (history cleared), sampled every ``every``
-    steps: strain, contact stress diagonal, its normal-force part, contacts, sliding fraction."""
-    sim = dem.Simulation(sim0.packing(with_contacts=False), material, skin=sim0.skin, time_step=dt)
-    sim._set_control(modes=["strain_rate", "fixed", "fixed"], strain_rate=[rate, 0.0, 0.0], max_strain_rate=math.inf)
-    sim._core.compute_forces(0.0)    # the forces of the moving cell, with no tangential increment
-    l0 = sim.cell[0]
-    out = {"step": [], "strain": [], "stress": [], "stress_normal": [], "contacts": [], "sliding": []}
-
-    def sample():
-        c = sim.contacts()
-        branch = np.asarray(c["branch"])
-        distance = np.linalg.norm(branch, axis=1)
-        touching = sim.radii[c["i"]] + sim.radii[c["j"]] > distance
-        normal = branch[touching] / distance[touching, None]
-        fn = np.asarray(c["normal_force"])[touching]
-        out["step"].append(sim.steps)
-        out["strain"].append(math.log(l0 / sim.cell[0]))
-        out["stress"].append(np.diag(sim.contact_stress()).copy())
-        out["stress_normal"].append(np.einsum("k,ka,ka->a", fn, normal, branch[touching]) / np.prod(sim.cell))
-        out["contacts"].append(sim.n_contacts)
-        out["sliding"].append(float(np.mean(np.asarray(c["sliding"])[touching])) if touching.any() else 0.0)
-
-    sample()
-    for _ in range(steps // every):
-        sim.strain(rate=rate, axis=0, steps=every)
-        sample()
-    return {k: np.array(v) for k, v in out.items()}
+def normal_part_and_sliding(sim, out):
+    """Samples added to study_k0_lammps.grainlab_path's: the contact stress diagonal's normal-force
+    part and the fraction of sliding contacts."""
+    c = sim.contacts()
+    branch = np.asarray(c["branch"])
+    distance = np.linalg.norm(branch, axis=1)
+    touching = sim.radii[c["i"]] + sim.radii[c["j"]] > distance
+    normal = branch[touching] / distance[touching, None]
+    fn = np.asarray(c["normal_force"])[touching]
+    out.setdefault("stress_normal", []).append(np.einsum("k,ka,ka->a", fn, normal, branch[touching]) / np.prod(sim.cell))
+    out.setdefault("sliding", []).append(float(np.mean(np.asarray(c["sliding"])[touching])) if touching.any() else 0.0)
 
 
 def main(argv=None):
@@ -99,7 +82,7 @@ def main(argv=None):
         every = max(1, int(round(args.every / factor)))
         steps = int(math.ceil(args.strain / (rate * args.dt) / every - 1e-9)) * every
         t = time.perf_counter()
-        path = strain_path(sim0, material, args.dt, rate, steps, every)
+        path = grainlab_path(sim0, material, args.dt, sim0.skin, rate, steps, every, extra=normal_part_and_sliding)
         s1 = path["stress"][:, 0]
         sn = path["stress_normal"]
         rows = at_stresses(path, sim0.n)
