@@ -77,3 +77,30 @@ def test_oedometer_run_passes_the_dl_recipe_to_the_preparations(tmp_path, monkey
     seen.clear()
     assert main(["oedometer", "run", "--dir", str(tmp_path / "c")]) == 2
     assert seen == {}                           # the protocols' defaults (the thesis's x1.001)
+
+
+@pytest.mark.parametrize("stop, code, said", [("Terminated", 143, "SIGTERM"), ("KeyboardInterrupt", 130, "Ctrl-C")])
+def test_oedometer_run_exits_cleanly_when_stopped(tmp_path, monkeypatch, capsys, stop, code, said):
+    """A stopped campaign (its tasks checkpointed: tests/dem/test_campaign.py) is no traceback
+    but the shell's exit status of the signal, 128 + 15 or 128 + 2, and how to go on."""
+    import grainlab.dem.campaign as campaign_module
+    from grainlab.dem import Terminated
+
+    exception = {"Terminated": Terminated, "KeyboardInterrupt": KeyboardInterrupt}[stop]
+
+    class Stopped:
+        directory = tmp_path / "c"
+
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def run(self, *args, **kwargs):
+            raise exception("stop")
+
+        def status(self):
+            return {"a": "finished", "b": "interrupted", "c": "pending", "d": "pending"}
+
+    monkeypatch.setattr(campaign_module, "Campaign", Stopped)
+    assert main(["oedometer", "run", "--dir", str(tmp_path / "c")]) == code
+    err = capsys.readouterr().err
+    assert f"stopped ({said})" in err and "1 finished, 1 interrupted, 2 pending" in err and "again to resume" in err

@@ -145,6 +145,11 @@ def _ddpc_demo(args) -> int:
     return 0
 
 
+def _counts(status: dict) -> str:
+    values = list(status.values())
+    return ", ".join(f"{values.count(k)} {k}" for k in ("finished", "interrupted", "pending"))
+
+
 def _oedometer_run(args) -> int:
     from grainlab.dem.campaign import Campaign
 
@@ -156,12 +161,18 @@ def _oedometer_run(args) -> int:
     except ValueError as err:
         print(f"grainlab oedometer run: {err}", file=sys.stderr)
         return 2
+    from grainlab.dem.simulation import Terminated
+
     try:
         index = campaign.run(args.scheduler, workers=args.workers, threads_per_worker=args.threads,
                              progress=not args.quiet, log=print)
     except ValueError as err:           # CampaignError: runs failed; the others finished
         print(f"grainlab oedometer run: {err}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt as err:    # Ctrl-C, or SIGTERM (Terminated): the running tasks checkpointed
+        print(f"grainlab oedometer run: stopped ({'SIGTERM' if isinstance(err, Terminated) else 'Ctrl-C'}); "
+              f"runs {_counts(campaign.status())}; run the same command again to resume", file=sys.stderr)
+        return 143 if isinstance(err, Terminated) else 130
     print(json.dumps({"campaign": str(campaign.directory), "finished_runs": len(index),
                       "status": campaign.status()}))
     return 0

@@ -2,13 +2,18 @@
 two states (DHi, DLo), one sample, one short cycle, on a 2-worker LocalCluster.
 
 Checked: runs finish and are indexed; DLo starts from the DHi of the same seed (same bits); a
-second call redoes nothing; an interrupted run is resumed by the next call; the report's
+second call redoes nothing; an interrupted run is resumed by the next call, SIGTERM stops a
+campaign after its running task checkpointed; the report's
 Table 4.1 rows are the preparations' measures; bad parameters are refused.
 """
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import signal
+import threading
+import time
 from dataclasses import asdict
 
 import numpy as np
@@ -148,6 +153,50 @@ def test_an_interrupted_run_is_resumed_by_the_next_call(campaign):
     from distributed import Client, LocalCluster
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
             Client(cluster) as client:
+        c2.run(client=client, progress=False, log=None)
+    assert c2.status()[run.name] == "finished"
+    resumed = read_run(path)
+    for key in ("solid_fraction", "coordination", "K0", "steps"):
+        np.testing.assert_array_equal(resumed["summary"][key], finished["summary"][key])
+
+
+def test_sigterm_stops_the_campaign_after_its_tasks_checkpoint(campaign):
+    """SIGTERM to the campaign's process (a batch scheduler's notice, ``kill``): the running
+    task on the worker process writes its checkpoint at the end of its current chunk, the call
+    raises Terminated, and the next call finishes the run with the bits of an uninterrupted one."""
+    from distributed import Client, LocalCluster
+
+    from grainlab.dem import Terminated
+
+    c, _, _ = campaign
+    run = next(r for r in c.runs() if r.state == "DLo")
+    path = c.run_file(run)
+    finished = read_run(path)
+    path.rename(path.with_suffix(".finished"))
+    work = path.with_name(path.name + ".work")
+    c2 = Campaign(c.directory, "DLo", 1, SMALL_N, programs=PROGRAM)
+
+    def terminate_once_the_first_stop_runs():
+        # progress.json is written as the first stop begins; the cycle has two stops of
+        # thousands of steps ahead of it, the stop request needs one chunk
+        while not (work / "progress.json").exists():
+            time.sleep(0.01)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    log = []
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
+            Client(cluster) as client:
+        trigger = threading.Thread(target=terminate_once_the_first_stop_runs, daemon=True)
+        trigger.start()
+        with pytest.raises(Terminated):
+            c2.run(client=client, progress=False, log=log.append)
+        trigger.join()
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+        assert any("asking 1 running task(s) to checkpoint" in line for line in log)
+        assert c2.status()[run.name] == "interrupted"
+        # the stop's own checkpoint: the periodic ones fall on multiples of 50 000 steps
+        stopped_at = Simulation.load(work / "current.h5").steps
+        assert stopped_at % 50_000 != 0
         c2.run(client=client, progress=False, log=None)
     assert c2.status()[run.name] == "finished"
     resumed = read_run(path)

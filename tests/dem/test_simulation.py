@@ -1,5 +1,11 @@
 """Simulation-level properties: energy conservation, periodic images, determinism, restart."""
+import json
 import math
+import os
+import signal
+import subprocess
+import sys
+import threading
 
 import numpy as np
 import pytest
@@ -153,6 +159,107 @@ def test_ctrl_c_writes_a_checkpoint_that_resumes_exactly(rng, tmp_path):
     resumed.run(steps=400)
     for x, y in zip(run_state(straight), run_state(resumed)):
         np.testing.assert_array_equal(x, y)
+
+
+def test_sigterm_writes_a_checkpoint_that_resumes_exactly(rng, tmp_path):
+    # SIGTERM (a batch scheduler's notice) is turned into a stop at the end of the running
+    # chunk, with the checkpoint written first, as for Ctrl-C; the default action comes back after
+    packing, material, skin = agitated_crystal(rng)
+    straight = dem.Simulation(packing.copy(), material, skin=skin)
+    straight.run(steps=700)
+
+    path = tmp_path / "run.h5"
+    sim = dem.Simulation(packing.copy(), material, skin=skin, checkpoint=path, checkpoint_every=200)
+
+    def terminate(s):
+        if s.steps == 300:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    with pytest.raises(dem.Terminated, match="step 300"):
+        sim.run(steps=700, callback=terminate, every=50)
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    assert not dem.stop_requested()          # consumed by the run it stopped
+    resumed = dem.Simulation.load(path)
+    assert resumed.steps == 300
+    resumed.run(steps=400)
+    for x, y in zip(run_state(straight), run_state(resumed)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_a_stop_request_stops_a_run_in_another_thread(rng, tmp_path):
+    # a dask worker runs simulations in task threads, where no signal handler can be installed:
+    # request_stop() from any thread reaches them at their next chunk end
+    packing, material, skin = agitated_crystal(rng)
+    straight = dem.Simulation(packing.copy(), material, skin=skin)
+    straight.run(steps=700)
+    path = tmp_path / "run.h5"
+    sim = dem.Simulation(packing.copy(), material, skin=skin, checkpoint=path, checkpoint_every=200)
+    reached, asked, outcome = threading.Event(), threading.Event(), {}
+
+    def pause_at_300(s):
+        if s.steps == 300:
+            reached.set()
+            asked.wait(60)
+
+    def work():
+        try:
+            sim.run(steps=700, callback=pause_at_300, every=50)
+        except BaseException as err:
+            outcome["error"] = err
+
+    worker = threading.Thread(target=work)
+    worker.start()
+    try:
+        assert reached.wait(120)
+        dem.request_stop()
+        asked.set()
+        worker.join(120)
+        assert isinstance(outcome.get("error"), dem.Terminated)
+        assert dem.stop_requested()          # off the main thread a request stays for the others
+    finally:
+        asked.set()
+        dem.clear_stop_request()
+    resumed = dem.Simulation.load(path)
+    assert resumed.steps == 300
+    resumed.run(steps=400)
+    for x, y in zip(run_state(straight), run_state(resumed)):
+        np.testing.assert_array_equal(x, y)
+
+
+SIGTERM_CHILD = """
+import json, sys
+import numpy as np
+import grainlab.dem as dem
+packing = dem.fcc_packing(3, 1e-3, lattice_constant=np.sqrt(2) * 1e-3 * (1 - 1e-3))
+packing.velocities = np.random.default_rng(0).normal(size=(packing.n, 3)) * 1e-3
+sim = dem.Simulation(packing, dem.Material(mu=0.3), checkpoint=sys.argv[1], checkpoint_every=10**9)
+def started(s):
+    if s.steps == 100:
+        print("running", flush=True)
+try:
+    sim.run(steps=10**9, callback=started, every=100)
+except dem.Terminated as err:
+    print(json.dumps({"steps": sim.steps, "message": str(err)}), flush=True)
+    sys.exit(143)
+"""
+
+
+def test_sigterm_from_another_process_stops_with_a_checkpoint(tmp_path):
+    # the real case: the signal arrives while the C++ core runs a chunk; the handler acts when
+    # the chunk returns.  No periodic checkpoint is due, so the file is the stop's own
+    path = tmp_path / "run.h5"
+    child = subprocess.Popen([sys.executable, "-c", SIGTERM_CHILD, str(path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "running"
+        child.send_signal(signal.SIGTERM)
+        out, _ = child.communicate(timeout=300)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    assert child.returncode == 143, out
+    report = json.loads(out.strip().splitlines()[-1])
+    assert report["steps"] > 100 and str(path) in report["message"]
+    assert dem.Simulation.load(path).steps == report["steps"]
 
 
 def test_blow_up_raises_and_leaves_the_checkpoint_intact(rng, tmp_path):

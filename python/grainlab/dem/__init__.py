@@ -19,7 +19,8 @@ The kernels (neighbour lists, contact loop, integrator, stiffness assembly) are 
 from .material import (GLASS, HertzCollision, Material, damping_from_restitution, hertz_collision,
                        restitution_from_damping)
 from .packing import MAX_INPUT_OVERLAP, ContactHistory, Packing, agitate, fcc_packing, granular_gas, sample_diameters
-from .simulation import EQUILIBRIUM_TOLERANCES, EquilibriumReport, Simulation, SimulationError
+from .simulation import (EQUILIBRIUM_TOLERANCES, EquilibriumReport, Simulation, SimulationError, Terminated,
+                         clear_stop_request, request_stop, stop_requested)
 from .network import ContactNetwork, contact_network, find_rattlers
 from .measures import InternalState, internal_state
 from .elasticity import (ElasticModuli, FloppyModeError, NotInEquilibriumError, StiffnessMatrix, elastic_moduli,
@@ -31,7 +32,8 @@ from .oedometer import THESIS_STOPS, LoadingProgram, ProgramError, read_run, run
 __all__ = [
     "Material", "GLASS", "HertzCollision", "hertz_collision", "restitution_from_damping", "damping_from_restitution",
     "Packing", "ContactHistory", "fcc_packing", "granular_gas", "agitate", "sample_diameters", "MAX_INPUT_OVERLAP",
-    "Simulation", "SimulationError", "EquilibriumReport", "EQUILIBRIUM_TOLERANCES",
+    "Simulation", "SimulationError", "EquilibriumReport", "EQUILIBRIUM_TOLERANCES", "Terminated", "request_stop",
+    "clear_stop_request", "stop_requested",
     "ContactNetwork", "contact_network", "find_rattlers", "InternalState", "internal_state",
     "StiffnessMatrix", "stiffness_matrix", "ElasticModuli", "elastic_moduli", "transversely_isotropic",
     "voigt_estimates", "reuss_estimate", "probe_response", "quasi_elastic_range", "elastic_strain_integral",

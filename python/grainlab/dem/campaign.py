@@ -14,7 +14,11 @@ directory.  Layout of the directory::
     runs/<...>.h5.work/                      records and checkpoint while it runs
 
 Running a campaign again skips every finished preparation and run and resumes interrupted ones
-from their checkpoints (kill it at any time: a finished run is never redone or lost).
+from their checkpoints (kill it at any time: a finished run is never redone or lost).  Ctrl-C or
+SIGTERM to the process that runs the campaign (``kill``; a batch scheduler's notice before its
+time limit) stops it cleanly: the workers are asked to checkpoint their running tasks at the end
+of the current chunk, the call waits for them (up to ``stop_timeout`` seconds) and raises; a
+worker killed outright loses at most the steps since its last periodic checkpoint.
 DLi and DLo of sample s start from the DHi configuration of sample s (sec. 4.3): their tasks
 wait for that DHi preparation and reuse its stage files.
 """
@@ -23,21 +27,47 @@ from __future__ import annotations
 import inspect
 import json
 import os
+import signal
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..io.dem_state import write_json_atomic
 from .oedometer import RUN_FORMAT, program as named_program
 from .protocols import STATES, check_state_names
+from .simulation import Terminated, clear_stop_request, request_stop
 
-__all__ = ["Campaign", "RunSpec", "CampaignError"]
+__all__ = ["Campaign", "RunSpec", "CampaignError", "RunInterrupted"]
 
 _FORMAT = "grainlab.dem.campaign/1"
 
 
 class CampaignError(ValueError):
     """Inconsistent campaign parameters (e.g. a directory holding another campaign)."""
+
+
+class RunInterrupted(RuntimeError):
+    """A task stopped on request (its checkpoint is written; the next call resumes it).  Raised
+    on the worker instead of :class:`~grainlab.dem.simulation.Terminated`: a KeyboardInterrupt
+    escaping a dask task shuts its worker down."""
+
+
+def _stopped_on_request(task):
+    """Run ``task()`` as a campaign task: a stop request left by an earlier task of this worker
+    process is withdrawn first, and a stop becomes :class:`RunInterrupted`."""
+    clear_stop_request()
+    try:
+        return task()
+    except Terminated as err:
+        raise RunInterrupted(str(err)) from None
+
+
+def _ask_to_stop() -> bool:
+    """Run on every worker (``Client.run``) when the campaign is stopped."""
+    request_stop()
+    return True
 
 
 @dataclass(frozen=True)
@@ -72,11 +102,15 @@ def prepare_task(directory: str, state: str, n: int, seed: int, options: dict, t
                  basis: str | None = None) -> str:
     """One preparation (runs on a worker).  ``basis``: the finished DHi preparation whose stage
     files a DLi/DLo preparation starts from."""
+    _limit_threads(threads)
+    return _stopped_on_request(lambda: _prepare(directory, state, n, seed, options, basis))
+
+
+def _prepare(directory, state, n, seed, options, basis):
     from .measures import internal_state
     from .protocols import prepare, share_dhi_stages
     from .report import three_contact_rattlers
 
-    _limit_threads(threads)
     prep_dir = Path(directory) / "preparations"
     name = f"{state}_n{n}_s{seed}"
     final, info_file, work = prep_dir / f"{name}.h5", prep_dir / f"{name}.json", prep_dir / f"{name}.work"
@@ -108,9 +142,13 @@ def prepare_task(directory: str, state: str, n: int, seed: int, options: dict, t
 
 def program_task(directory: str, prepared: str, spec: dict, threads: int | None) -> dict:
     """One loading program on a prepared state (runs on a worker)."""
+    _limit_threads(threads)
+    return _stopped_on_request(lambda: _run_program(directory, prepared, spec))
+
+
+def _run_program(directory, prepared, spec):
     from .oedometer import run_program
 
-    _limit_threads(threads)
     run = RunSpec(**spec)
     output = Path(directory) / "runs" / f"{run.name}.h5"
     if not output.exists():
@@ -120,6 +158,24 @@ def program_task(directory: str, prepared: str, spec: dict, threads: int | None)
         wall, steps = None, None
     return {**spec, "name": run.name, "file": str(output.relative_to(directory)), "wall_time": wall, "steps": steps,
             "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+
+
+@contextmanager
+def _sigterm_raises_terminated():
+    """SIGTERM raises Terminated in the campaign's main thread, which waits on dask (a flag would
+    not wake it); left alone off the main thread or where SIGTERM already has a handler."""
+    def handler(signum, frame):
+        raise Terminated("SIGTERM: the campaign is stopping")
+
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+        yield
+        return
+    signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 # ------------------------------------------------------------------------------ the campaign
@@ -227,10 +283,14 @@ class Campaign:
 
     # ------------------------------------------------------------------ running
     def run(self, scheduler: str | None = None, *, workers: int | None = None, threads_per_worker: int = 1,
-            progress: bool = True, log=print, client=None) -> list[dict]:
+            progress: bool = True, log=print, client=None, stop_timeout: float = 300.0) -> list[dict]:
         """Run what is not finished; returns the index.  ``scheduler``: address of a running
         dask scheduler; otherwise a LocalCluster with ``workers`` processes (default: one per
-        core), each grainlab process limited to ``threads_per_worker`` OpenMP threads."""
+        core), each grainlab process limited to ``threads_per_worker`` OpenMP threads.
+
+        Ctrl-C or SIGTERM during the call: every running task is asked to checkpoint and stop,
+        the call waits up to ``stop_timeout`` seconds for them and raises KeyboardInterrupt
+        (:class:`~grainlab.dem.simulation.Terminated` for SIGTERM); the next call resumes."""
         from distributed import Client, LocalCluster, as_completed
 
         self._save_meta()
@@ -255,95 +315,122 @@ class Campaign:
                                        processes=True, dashboard_address=":0")
                 client = Client(cluster)
         directory = str(self.directory.resolve())
+        submitted = {}                 # dask key -> future, of the tasks not yet collected
         try:
-            # Jobs in order: every preparation before any loading program (Table 4.1 first), in
-            # the thesis's order of states and then seeds.  A job is handed to dask only when a
-            # worker thread is free: dask pre-assigns ready tasks (two per single-threaded worker)
-            # and does not move a task queued behind an hour-long one (seen: LLi waited behind LLo
-            # for 30 min at N = 4000 while the other worker idled).
-            jobs = {}                  # key -> {"deps": [keys], "call": fn(dep results) -> future, "name"}
-
-            def add_preparation(state, seed):
-                key = ("prepare", state, seed)
-                if key not in jobs:
-                    deps, basis = [], None
-                    if state in ("DLi", "DLo"):
-                        deps = [add_preparation("DHi", seed)]
-                        basis = str(self.preparation_file("DHi", seed).resolve().with_suffix(""))
-                    jobs[key] = {"deps": deps, "name": f"{state}_n{self.n}_s{seed} (preparation)",
-                                 "call": lambda _, state=state, seed=seed, basis=basis: client.submit(
-                                     prepare_task, directory, state, self.n, seed, self.preparation,
-                                     threads_per_worker, basis, key=f"prepare-{state}-n{self.n}-s{seed}", pure=False)}
-                return key
-
-            for r in todo:
-                add_preparation(r.state, r.seed)
-            for state, seed in prepare_only:
-                jobs[add_preparation(state, seed)]["report"] = True
-            for r in todo:
-                jobs[("run", r.name)] = {
-                    "deps": [add_preparation(r.state, r.seed)], "name": r.name, "report": True,
-                    "call": lambda results, r=r: client.submit(program_task, directory, results[0], asdict(r),
-                                                             threads_per_worker, key=f"run-{r.name}", pure=False)}
-            reported = {k for k, j in jobs.items() if j.get("report")}
-            bar = None
-            if progress:
-                from tqdm.auto import tqdm
-                bar = tqdm(total=len(reported), unit="run", desc="oedometer campaign")
-            slots = max(1, sum(client.nthreads().values()))
-            waiting, results, running, failed = list(jobs), {}, {}, {}   # failed: key -> message
-            pool = as_completed()
-
-            def finish(key, message=None):
-                if message is not None:
-                    failed[key] = message
-                if key in reported and bar is not None:
-                    bar.update(1)
-
-            while waiting or running:
-                for key in list(waiting):
-                    if len(running) >= slots:
-                        break
-                    deps = jobs[key]["deps"]
-                    if any(d in failed for d in deps):
-                        waiting.remove(key)
-                        finish(key, f"{jobs[key]['name']}: not run, its preparation failed")
-                    elif all(d in results for d in deps):
-                        waiting.remove(key)
-                        fut = jobs[key]["call"]([results[d] for d in deps])
-                        running[fut.key] = key
-                        pool.add(fut)
-                if not running:
-                    break
-                fut = next(pool)
-                key = running.pop(fut.key)
-                job = jobs[key]
-                try:
-                    results[key] = entry = fut.result()
-                except Exception as err:      # one failed run does not stop the others
-                    finish(key, f"{job['name']}: {type(err).__name__}: {err}")
-                    if log:
-                        log(f"FAILED {failed[key]}")
-                    continue
-                finish(key)
-                if key not in reported:
-                    continue
-                if key[0] == "prepare":        # a preparation-only task: its files are the record
-                    if log:
-                        log(f"prepared {job['name']}")
-                    continue
-                self._update_index(entry)
-                if log:
-                    wall = "" if entry["wall_time"] is None else f" in {entry['wall_time']:.0f} s"
-                    log(f"finished {entry['name']}{wall}")
-            if bar is not None:
-                bar.close()
-            if failed:
-                raise CampaignError(f"{len(failed)} of {len(jobs)} tasks failed (their checkpoints are kept; fix and "
-                                    "run again to resume them):\n" + "\n".join(failed.values()))
+            with _sigterm_raises_terminated():
+                self._schedule(client, directory, todo, prepare_only, threads_per_worker, progress, log, submitted,
+                               as_completed)
+        except KeyboardInterrupt:
+            if submitted:
+                self._stop_tasks(client, submitted, stop_timeout, log)
+            raise
         finally:
             if own_client:
                 client.close()
                 if cluster is not None:
                     cluster.close()
         return self.index()
+
+    def _stop_tasks(self, client, submitted, timeout, log):
+        """Ask the workers to checkpoint their running tasks and wait for the tasks to end."""
+        from distributed import wait
+
+        if log:
+            log(f"stopping: asking {len(submitted)} running task(s) to checkpoint (waiting up to {timeout:.0f} s)")
+        try:
+            client.run(_ask_to_stop)
+            wait(list(submitted.values()), timeout=timeout)
+        except Exception as err:       # a worker already gone: its periodic checkpoint stands
+            if log:
+                log(f"stopping: {type(err).__name__}: {err}")
+
+    def _schedule(self, client, directory, todo, prepare_only, threads_per_worker, progress, log, submitted,
+                  as_completed):
+        """Hand the jobs to dask as workers free up, collect results, index finished runs."""
+        # Jobs in order: every preparation before any loading program (Table 4.1 first), in
+        # the thesis's order of states and then seeds.  A job is handed to dask only when a
+        # worker thread is free: dask pre-assigns ready tasks (two per single-threaded worker)
+        # and does not move a task queued behind an hour-long one (seen: LLi waited behind LLo
+        # for 30 min at N = 4000 while the other worker idled).
+        jobs = {}                  # key -> {"deps": [keys], "call": fn(dep results) -> future, "name"}
+
+        def add_preparation(state, seed):
+            key = ("prepare", state, seed)
+            if key not in jobs:
+                deps, basis = [], None
+                if state in ("DLi", "DLo"):
+                    deps = [add_preparation("DHi", seed)]
+                    basis = str(self.preparation_file("DHi", seed).resolve().with_suffix(""))
+                jobs[key] = {"deps": deps, "name": f"{state}_n{self.n}_s{seed} (preparation)",
+                             "call": lambda _, state=state, seed=seed, basis=basis: client.submit(
+                                 prepare_task, directory, state, self.n, seed, self.preparation,
+                                 threads_per_worker, basis, key=f"prepare-{state}-n{self.n}-s{seed}", pure=False)}
+            return key
+
+        for r in todo:
+            add_preparation(r.state, r.seed)
+        for state, seed in prepare_only:
+            jobs[add_preparation(state, seed)]["report"] = True
+        for r in todo:
+            jobs[("run", r.name)] = {
+                "deps": [add_preparation(r.state, r.seed)], "name": r.name, "report": True,
+                "call": lambda results, r=r: client.submit(program_task, directory, results[0], asdict(r),
+                                                         threads_per_worker, key=f"run-{r.name}", pure=False)}
+        reported = {k for k, j in jobs.items() if j.get("report")}
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+            bar = tqdm(total=len(reported), unit="run", desc="oedometer campaign")
+        slots = max(1, sum(client.nthreads().values()))
+        waiting, results, running, failed = list(jobs), {}, {}, {}   # failed: key -> message
+        pool = as_completed()
+
+        def finish(key, message=None):
+            if message is not None:
+                failed[key] = message
+            if key in reported and bar is not None:
+                bar.update(1)
+
+        while waiting or running:
+            for key in list(waiting):
+                if len(running) >= slots:
+                    break
+                deps = jobs[key]["deps"]
+                if any(d in failed for d in deps):
+                    waiting.remove(key)
+                    finish(key, f"{jobs[key]['name']}: not run, its preparation failed")
+                elif all(d in results for d in deps):
+                    waiting.remove(key)
+                    fut = jobs[key]["call"]([results[d] for d in deps])
+                    running[fut.key] = key
+                    submitted[fut.key] = fut
+                    pool.add(fut)
+            if not running:
+                break
+            fut = next(pool)
+            key = running.pop(fut.key)
+            submitted.pop(fut.key, None)
+            job = jobs[key]
+            try:
+                results[key] = entry = fut.result()
+            except Exception as err:      # one failed run does not stop the others
+                finish(key, f"{job['name']}: {type(err).__name__}: {err}")
+                if log:
+                    log(f"FAILED {failed[key]}")
+                continue
+            finish(key)
+            if key not in reported:
+                continue
+            if key[0] == "prepare":        # a preparation-only task: its files are the record
+                if log:
+                    log(f"prepared {job['name']}")
+                continue
+            self._update_index(entry)
+            if log:
+                wall = "" if entry["wall_time"] is None else f" in {entry['wall_time']:.0f} s"
+                log(f"finished {entry['name']}{wall}")
+        if bar is not None:
+            bar.close()
+        if failed:
+            raise CampaignError(f"{len(failed)} of {len(jobs)} tasks failed (their checkpoints are kept; fix and "
+                                "run again to resume them):\n" + "\n".join(failed.values()))

@@ -13,8 +13,11 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import sys
+import threading
 import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +28,8 @@ from ..io.mesh import write_grains_vtu
 from .material import GLASS, Material
 from .packing import MAX_INPUT_OVERLAP, ContactHistory, Packing
 
-__all__ = ["Simulation", "SimulationError", "EquilibriumReport", "EQUILIBRIUM_TOLERANCES"]
+__all__ = ["Simulation", "SimulationError", "EquilibriumReport", "EQUILIBRIUM_TOLERANCES", "Terminated",
+           "request_stop", "clear_stop_request", "stop_requested"]
 
 _Axis = _core.dem.AxisControl
 
@@ -40,6 +44,53 @@ DRAG_ENGAGE = {"force": 1e-2, "stress": 1e-3}
 
 class SimulationError(RuntimeError):
     """The simulation blew up (non-finite state or overlaps beyond any Hertzian range)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """A stop was requested while a simulation ran: SIGTERM (``kill``, a batch scheduler's notice
+    before it kills a job: SLURM at the time limit or on ``scancel``) or :func:`request_stop`.
+
+    The run stopped at the end of its current chunk and wrote its checkpoint first, as for
+    Ctrl-C; it derives from KeyboardInterrupt so that whatever handles Ctrl-C handles it too,
+    and ``except Exception`` does not swallow it.
+    """
+
+
+# Stop requests reach the running chunk loops through one event: a signal handler may only set a
+# flag (it runs between bytecodes of the main thread), and simulations driven from other threads
+# (a dask worker's task threads) cannot install handlers at all.
+_STOP = threading.Event()
+
+
+def request_stop():
+    """Ask every simulation running in this process to checkpoint and raise :class:`Terminated`
+    at the end of its current chunk (thread-safe).  A request made while none runs stops the
+    next one at its first chunk; :func:`clear_stop_request` withdraws it."""
+    _STOP.set()
+
+
+def clear_stop_request():
+    _STOP.clear()
+
+
+def stop_requested() -> bool:
+    return _STOP.is_set()
+
+
+@contextmanager
+def _sigterm_requests_stop():
+    """While the body runs, SIGTERM requests a stop instead of killing the process: only in the
+    main thread (the only one that can hold handlers) and only where SIGTERM still has its
+    default action, so a handler of the user's or of a framework stays in charge."""
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+        yield
+        return
+    signal.signal(signal.SIGTERM, lambda signum, frame: _STOP.set())
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 @dataclass(frozen=True)
@@ -80,7 +131,8 @@ class Simulation:
     time_step_fraction : float
         dt / (2 pi sqrt(m/K)); 0.02 by default.  Velocity Verlet is stable below 1/pi.
     checkpoint : path, optional
-        HDF5 file written every ``checkpoint_every`` steps, on Ctrl-C and at the end of each call.
+        HDF5 file written every ``checkpoint_every`` steps, at the end of each call and when a
+        run stops on Ctrl-C, SIGTERM or :func:`request_stop` (at the end of the running chunk).
     progress : bool, optional
         tqdm progress bar (default: when stderr is a terminal).
     """
@@ -589,37 +641,12 @@ class Simulation:
             raise ValueError(f"every must be a positive number of steps, got {every!r}")
         if callback is not None and not callable(callback):
             raise TypeError("callback must be callable")
-        sched = self.SCHEDULE
         start = self.steps
         bar = self._progress_bar(max_steps)
-        test_now = True
         try:
-            while not (test_now and done()):
-                if max_steps is not None and self.steps - start >= max_steps:
-                    break
-                if self.steps % sched == 0 and self._fixed_dt is None:
-                    self.dt = self._automatic_time_step()
-                chunk = sched - self.steps % sched
-                for boundary in (every, self.checkpoint_every, test_every if test_every > 1 else None):
-                    if boundary:
-                        chunk = min(chunk, int(boundary) - self.steps % int(boundary))
-                if stop_at is not None:
-                    chunk = min(chunk, stop_at - self.steps)
-                if max_steps is not None:
-                    chunk = min(chunk, start + max_steps - self.steps)
-                if time_end is not None:
-                    left = math.ceil((time_end - self.time) / self.dt - 1e-9)
-                    chunk = max(1, min(chunk, left))
-                ok = self._core.run(int(chunk), float(self.dt))
-                self._check_health(ok)
-                if bar is not None:
-                    bar.update(chunk)
-                if callback is not None and every and self.steps % int(every) == 0:
-                    callback(self)
-                if self.checkpoint and self.checkpoint_every and self.steps % int(self.checkpoint_every) == 0:
-                    self.save(self.checkpoint, overwrite=True)
-                test_now = test_every == 1 or self.steps % test_every == 0
-        except KeyboardInterrupt:
+            with _sigterm_requests_stop():
+                self._advance_chunks(done, max_steps, callback, every, stop_at, time_end, test_every, start, bar)
+        except KeyboardInterrupt:          # Ctrl-C, or Terminated (SIGTERM, request_stop)
             if self.checkpoint:
                 self.save(self.checkpoint, overwrite=True)
             raise
@@ -628,6 +655,41 @@ class Simulation:
                 bar.close()
         if self.checkpoint:
             self.save(self.checkpoint, overwrite=True)
+
+    def _advance_chunks(self, done, max_steps, callback, every, stop_at, time_end, test_every, start, bar):
+        sched = self.SCHEDULE
+        test_now = True
+        while not (test_now and done()):
+            if max_steps is not None and self.steps - start >= max_steps:
+                break
+            if self.steps % sched == 0 and self._fixed_dt is None:
+                self.dt = self._automatic_time_step()
+            chunk = sched - self.steps % sched
+            for boundary in (every, self.checkpoint_every, test_every if test_every > 1 else None):
+                if boundary:
+                    chunk = min(chunk, int(boundary) - self.steps % int(boundary))
+            if stop_at is not None:
+                chunk = min(chunk, stop_at - self.steps)
+            if max_steps is not None:
+                chunk = min(chunk, start + max_steps - self.steps)
+            if time_end is not None:
+                left = math.ceil((time_end - self.time) / self.dt - 1e-9)
+                chunk = max(1, min(chunk, left))
+            ok = self._core.run(int(chunk), float(self.dt))
+            self._check_health(ok)
+            if bar is not None:
+                bar.update(chunk)
+            if callback is not None and every and self.steps % int(every) == 0:
+                callback(self)
+            if self.checkpoint and self.checkpoint_every and self.steps % int(self.checkpoint_every) == 0:
+                self.save(self.checkpoint, overwrite=True)
+            if _STOP.is_set():
+                if threading.current_thread() is threading.main_thread():
+                    _STOP.clear()          # consumed; other threads' runs each see it (a campaign clears it per task)
+                where = (f"the checkpoint {self.checkpoint} holds it" if self.checkpoint
+                         else "no checkpoint file was set")
+                raise Terminated(f"stop requested (SIGTERM or request_stop): stopped at step {self.steps}; {where}")
+            test_now = test_every == 1 or self.steps % test_every == 0
 
     def _check_health(self, ok: bool):
         if not ok:
