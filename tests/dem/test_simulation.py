@@ -140,6 +140,15 @@ def test_contacts_of_a_loaded_state_are_those_of_the_saved_run(rng, tmp_path):
     np.testing.assert_array_equal(after["sliding"], before["sliding"])
 
 
+def assert_checkpoint_continues(path, steps, straight):
+    """The checkpoint at ``path`` holds step ``steps`` and, run on, ends as ``straight`` did."""
+    resumed = dem.Simulation.load(path)
+    assert resumed.steps == steps
+    resumed.run(steps=straight.steps - steps)
+    for x, y in zip(run_state(straight), run_state(resumed)):
+        np.testing.assert_array_equal(x, y)
+
+
 def test_ctrl_c_writes_a_checkpoint_that_resumes_exactly(rng, tmp_path):
     packing, material, skin = agitated_crystal(rng)
     straight = dem.Simulation(packing.copy(), material, skin=skin)
@@ -154,11 +163,7 @@ def test_ctrl_c_writes_a_checkpoint_that_resumes_exactly(rng, tmp_path):
 
     with pytest.raises(KeyboardInterrupt):
         sim.run(steps=700, callback=interrupt, every=50)
-    resumed = dem.Simulation.load(path)
-    assert resumed.steps == 300
-    resumed.run(steps=400)
-    for x, y in zip(run_state(straight), run_state(resumed)):
-        np.testing.assert_array_equal(x, y)
+    assert_checkpoint_continues(path, 300, straight)
 
 
 def test_sigterm_writes_a_checkpoint_that_resumes_exactly(rng, tmp_path):
@@ -179,11 +184,7 @@ def test_sigterm_writes_a_checkpoint_that_resumes_exactly(rng, tmp_path):
         sim.run(steps=700, callback=terminate, every=50)
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
     assert not dem.stop_requested()          # consumed by the run it stopped
-    resumed = dem.Simulation.load(path)
-    assert resumed.steps == 300
-    resumed.run(steps=400)
-    for x, y in zip(run_state(straight), run_state(resumed)):
-        np.testing.assert_array_equal(x, y)
+    assert_checkpoint_continues(path, 300, straight)
 
 
 def test_a_stop_request_stops_a_run_in_another_thread(rng, tmp_path):
@@ -219,11 +220,7 @@ def test_a_stop_request_stops_a_run_in_another_thread(rng, tmp_path):
     finally:
         asked.set()
         dem.clear_stop_request()
-    resumed = dem.Simulation.load(path)
-    assert resumed.steps == 300
-    resumed.run(steps=400)
-    for x, y in zip(run_state(straight), run_state(resumed)):
-        np.testing.assert_array_equal(x, y)
+    assert_checkpoint_continues(path, 300, straight)
 
 
 SIGTERM_CHILD = """
