@@ -140,6 +140,16 @@ def test_contacts_of_a_loaded_state_are_those_of_the_saved_run(rng, tmp_path):
     np.testing.assert_array_equal(after["sliding"], before["sliding"])
 
 
+def straight_and_checkpointed(rng, tmp_path):
+    """An agitated crystal run 700 steps straight, and a fresh copy checkpointing to a file
+    every 200 steps (the interruption tests stop it at step 300)."""
+    packing, material, skin = agitated_crystal(rng)
+    straight = dem.Simulation(packing.copy(), material, skin=skin)
+    straight.run(steps=700)
+    path = tmp_path / "run.h5"
+    return straight, dem.Simulation(packing.copy(), material, skin=skin, checkpoint=path, checkpoint_every=200), path
+
+
 def assert_checkpoint_continues(path, steps, straight):
     """The checkpoint at ``path`` holds step ``steps`` and, run on, ends as ``straight`` did."""
     resumed = dem.Simulation.load(path)
@@ -150,12 +160,7 @@ def assert_checkpoint_continues(path, steps, straight):
 
 
 def test_ctrl_c_writes_a_checkpoint_that_resumes_exactly(rng, tmp_path):
-    packing, material, skin = agitated_crystal(rng)
-    straight = dem.Simulation(packing.copy(), material, skin=skin)
-    straight.run(steps=700)
-
-    path = tmp_path / "run.h5"
-    sim = dem.Simulation(packing.copy(), material, skin=skin, checkpoint=path, checkpoint_every=200)
+    straight, sim, path = straight_and_checkpointed(rng, tmp_path)
 
     def interrupt(s):
         if s.steps == 300:
@@ -169,12 +174,7 @@ def test_ctrl_c_writes_a_checkpoint_that_resumes_exactly(rng, tmp_path):
 def test_sigterm_writes_a_checkpoint_that_resumes_exactly(rng, tmp_path):
     # SIGTERM (a batch scheduler's notice) is turned into a stop at the end of the running
     # chunk, with the checkpoint written first, as for Ctrl-C; the default action comes back after
-    packing, material, skin = agitated_crystal(rng)
-    straight = dem.Simulation(packing.copy(), material, skin=skin)
-    straight.run(steps=700)
-
-    path = tmp_path / "run.h5"
-    sim = dem.Simulation(packing.copy(), material, skin=skin, checkpoint=path, checkpoint_every=200)
+    straight, sim, path = straight_and_checkpointed(rng, tmp_path)
 
     def terminate(s):
         if s.steps == 300:
@@ -190,11 +190,7 @@ def test_sigterm_writes_a_checkpoint_that_resumes_exactly(rng, tmp_path):
 def test_a_stop_request_stops_a_run_in_another_thread(rng, tmp_path):
     # a dask worker runs simulations in task threads, where no signal handler can be installed:
     # request_stop() from any thread reaches them at their next chunk end
-    packing, material, skin = agitated_crystal(rng)
-    straight = dem.Simulation(packing.copy(), material, skin=skin)
-    straight.run(steps=700)
-    path = tmp_path / "run.h5"
-    sim = dem.Simulation(packing.copy(), material, skin=skin, checkpoint=path, checkpoint_every=200)
+    straight, sim, path = straight_and_checkpointed(rng, tmp_path)
     reached, asked, outcome = threading.Event(), threading.Event(), {}
 
     def pause_at_300(s):
