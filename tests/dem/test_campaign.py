@@ -194,9 +194,9 @@ def test_sigterm_stops_the_campaign_after_its_tasks_checkpoint(campaign):
         assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
         assert any("asking 1 running task(s) to checkpoint" in line for line in log)
         assert c2.status()[run.name] == "interrupted"
-        # the stop's own checkpoint: the periodic ones fall on multiples of 50 000 steps
+        # the checkpoint is the stop's own: the task reported the step it holds
         stopped_at = Simulation.load(work / "current.h5").steps
-        assert stopped_at % 50_000 != 0
+        assert any(f"stopped at step {stopped_at};" in line for line in log), log
         c2.run(client=client, progress=False, log=None)
     assert c2.status()[run.name] == "finished"
     resumed = read_run(path)

@@ -251,7 +251,8 @@ def test_sigterm_from_another_process_stops_with_a_checkpoint(tmp_path):
             child.kill()
     assert child.returncode == 143, out
     report = json.loads(out.strip().splitlines()[-1])
-    assert report["steps"] > 100 and str(path) in report["message"]
+    # step 100 itself when the signal lands before the next chunk starts
+    assert report["steps"] >= 100 and str(path) in report["message"]
     assert dem.Simulation.load(path).steps == report["steps"]
 
 

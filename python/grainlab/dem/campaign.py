@@ -343,6 +343,14 @@ class Campaign:
         except Exception as err:       # a worker already gone: its periodic checkpoint stands
             if log:
                 log(f"stopping: {type(err).__name__}: {err}")
+        if log:
+            for future in submitted.values():
+                try:
+                    err = future.exception(timeout=30) if future.status == "error" else None
+                except Exception as fetch_error:     # the scheduler or worker is gone
+                    err = fetch_error
+                outcome = str(err) if isinstance(err, RunInterrupted) else f"status {future.status}"
+                log(f"stopping: {future.key}: {outcome}")
 
     def _schedule(self, client, directory, todo, prepare_only, threads_per_worker, progress, log, submitted,
                   as_completed):
