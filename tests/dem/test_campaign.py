@@ -2,8 +2,8 @@
 two states (DHi, DLo), one sample, one short cycle, on a 2-worker LocalCluster.
 
 Checked: runs finish and are indexed; DLo starts from the DHi of the same seed (same bits); a
-second call redoes nothing; an interrupted run is resumed by the next call, SIGTERM stops a
-campaign after its running task checkpointed; the report's
+second call redoes nothing; an interrupted run is resumed by the next call, SIGTERM to the
+campaign or to a worker stops the running task at a checkpoint; the report's
 Table 4.1 rows are the preparations' measures; bad parameters are refused.
 """
 from __future__ import annotations
@@ -160,10 +160,13 @@ def test_an_interrupted_run_is_resumed_by_the_next_call(campaign):
         np.testing.assert_array_equal(resumed["summary"][key], finished["summary"][key])
 
 
-def test_sigterm_stops_the_campaign_after_its_tasks_checkpoint(campaign):
-    """SIGTERM to the campaign's process (a batch scheduler's notice, ``kill``): the running
-    task on the worker process writes its checkpoint at the end of its current chunk, the call
-    raises Terminated, and the next call finishes the run with the bits of an uninterrupted one."""
+@pytest.mark.parametrize("signalled", ["client", "worker"])
+def test_sigterm_stops_a_task_at_a_checkpoint_and_the_next_call_resumes(campaign, signalled):
+    """SIGTERM to the campaign's process (``kill``): the running task writes its checkpoint at
+    the end of its current chunk, and the call raises Terminated.  SIGTERM to a worker process
+    (a batch scheduler signals every process of a job): that task does the same and fails with
+    RunInterrupted, the call ends with CampaignError.  Either way the next call finishes the run
+    with the bits of an uninterrupted one."""
     from distributed import Client, LocalCluster
 
     from grainlab.dem import Terminated
@@ -176,23 +179,24 @@ def test_sigterm_stops_the_campaign_after_its_tasks_checkpoint(campaign):
     work = path.with_name(path.name + ".work")
     c2 = Campaign(c.directory, "DLo", 1, SMALL_N, programs=PROGRAM)
 
-    def terminate_once_the_first_stop_runs():
-        # progress.json is written as the first stop begins; the cycle has two stops of
-        # thousands of steps ahead of it, the stop request needs one chunk
-        while not (work / "progress.json").exists():
-            time.sleep(0.01)
-        os.kill(os.getpid(), signal.SIGTERM)
-
     log = []
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
             Client(cluster) as client:
+        pid = os.getpid() if signalled == "client" else next(iter(client.run(os.getpid).values()))
+
+        def terminate_once_the_first_stop_runs():
+            # progress.json is written as the first stop begins; the cycle has two stops of
+            # thousands of steps ahead of it, the stop request needs one chunk
+            while not (work / "progress.json").exists():
+                time.sleep(0.01)
+            os.kill(pid, signal.SIGTERM)
+
         trigger = threading.Thread(target=terminate_once_the_first_stop_runs, daemon=True)
         trigger.start()
-        with pytest.raises(Terminated):
+        with pytest.raises(Terminated if signalled == "client" else CampaignError, match="stop|SIGTERM"):
             c2.run(client=client, progress=False, log=log.append)
         trigger.join()
         assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
-        assert any("asking 1 running task(s) to checkpoint" in line for line in log)
         assert c2.status()[run.name] == "interrupted"
         # the checkpoint is the stop's own: the task reported the step it holds
         stopped_at = Simulation.load(work / "current.h5").steps

@@ -17,8 +17,9 @@ Running a campaign again skips every finished preparation and run and resumes in
 from their checkpoints (kill it at any time: a finished run is never redone or lost).  Ctrl-C or
 SIGTERM to the process that runs the campaign (``kill``; a batch scheduler's notice before its
 time limit) stops it cleanly: the workers are asked to checkpoint their running tasks at the end
-of the current chunk, the call waits for them (up to ``stop_timeout`` seconds) and raises; a
-worker killed outright loses at most the steps since its last periodic checkpoint.
+of the current chunk, the call waits for them (up to ``stop_timeout`` seconds) and raises.
+SIGTERM to a worker process stops its task the same way (:class:`StopOnSigterm`); only a worker
+killed outright loses the steps since its last periodic checkpoint.
 DLi and DLo of sample s start from the DHi configuration of sample s (sec. 4.3): their tasks
 wait for that DHi preparation and reuse its stage files.
 """
@@ -30,9 +31,12 @@ import os
 import signal
 import threading
 import time
+import uuid
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+from distributed import WorkerPlugin
 
 from ..io.dem_state import write_json_atomic
 from .oedometer import RUN_FORMAT, program as named_program
@@ -68,6 +72,31 @@ def _ask_to_stop() -> bool:
     """Run on every worker (``Client.run``) when the campaign is stopped."""
     request_stop()
     return True
+
+
+def _request_stop_on_sigterm(signum, frame):
+    request_stop()
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)       # a second SIGTERM kills
+
+
+class StopOnSigterm(WorkerPlugin):
+    """Worker plugin (``Client.register_plugin``) held while a campaign runs: SIGTERM to a worker
+    process checkpoints and stops its task at the end of the current chunk instead of killing it
+    mid-chunk.  A batch scheduler signals every process of a job, workers included, and the
+    client's own stop request may come too late for a worker killed at once.  Installed only
+    where SIGTERM has its default action (the handler of a ``dask worker`` command stays)."""
+
+    name = "grainlab-stop-on-sigterm"
+
+    def setup(self, worker=None):
+        if threading.current_thread() is threading.main_thread() and \
+                signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+            signal.signal(signal.SIGTERM, _request_stop_on_sigterm)
+
+    def teardown(self, worker=None):
+        if threading.current_thread() is threading.main_thread() and \
+                signal.getsignal(signal.SIGTERM) is _request_stop_on_sigterm:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 @dataclass(frozen=True)
@@ -317,6 +346,7 @@ class Campaign:
         directory = str(self.directory.resolve())
         submitted = {}                 # dask key -> future, of the tasks not yet collected
         try:
+            client.register_plugin(StopOnSigterm(), name=StopOnSigterm.name)
             with _sigterm_raises_terminated():
                 self._schedule(client, directory, todo, prepare_only, threads_per_worker, progress, log, submitted,
                                as_completed)
@@ -325,6 +355,10 @@ class Campaign:
                 self._stop_tasks(client, submitted, stop_timeout, log)
             raise
         finally:
+            try:
+                client.unregister_worker_plugin(StopOnSigterm.name)
+            except Exception:          # workers already gone
+                pass
             if own_client:
                 client.close()
                 if cluster is not None:
@@ -361,6 +395,9 @@ class Campaign:
         # and does not move a task queued behind an hour-long one (seen: LLi waited behind LLo
         # for 30 min at N = 4000 while the other worker idled).
         jobs = {}                  # key -> {"deps": [keys], "call": fn(dep results) -> future, "name"}
+        # dask keys unique to this call: the scheduler may still hold the erred task of an earlier
+        # call under the same key (a stopped run) and would hand back its error
+        call = uuid.uuid4().hex[:8]
 
         def add_preparation(state, seed):
             key = ("prepare", state, seed)
@@ -372,7 +409,8 @@ class Campaign:
                 jobs[key] = {"deps": deps, "name": f"{state}_n{self.n}_s{seed} (preparation)",
                              "call": lambda _, state=state, seed=seed, basis=basis: client.submit(
                                  prepare_task, directory, state, self.n, seed, self.preparation,
-                                 threads_per_worker, basis, key=f"prepare-{state}-n{self.n}-s{seed}", pure=False)}
+                                 threads_per_worker, basis, key=f"prepare-{state}-n{self.n}-s{seed}-{call}",
+                                 pure=False)}
             return key
 
         for r in todo:
@@ -383,7 +421,7 @@ class Campaign:
             jobs[("run", r.name)] = {
                 "deps": [add_preparation(r.state, r.seed)], "name": r.name, "report": True,
                 "call": lambda results, r=r: client.submit(program_task, directory, results[0], asdict(r),
-                                                         threads_per_worker, key=f"run-{r.name}", pure=False)}
+                                                         threads_per_worker, key=f"run-{r.name}-{call}", pure=False)}
         reported = {k for k, j in jobs.items() if j.get("report")}
         bar = None
         if progress:
