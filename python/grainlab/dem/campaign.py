@@ -43,7 +43,7 @@ from .oedometer import RUN_FORMAT, program as named_program
 from .protocols import STATES, check_state_names
 from .simulation import Terminated, clear_stop_request, request_stop
 
-__all__ = ["Campaign", "RunSpec", "CampaignError", "RunInterrupted"]
+__all__ = ["Campaign", "RunSpec", "CampaignError", "RunInterrupted", "StopOnSigterm"]
 
 _FORMAT = "grainlab.dem.campaign/1"
 
