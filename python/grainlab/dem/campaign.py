@@ -32,7 +32,6 @@ import signal
 import threading
 import time
 import uuid
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -41,7 +40,7 @@ from distributed import WorkerPlugin
 from ..io.dem_state import write_json_atomic
 from .oedometer import RUN_FORMAT, program as named_program
 from .protocols import STATES, check_state_names
-from .simulation import Terminated, clear_stop_request, request_stop
+from .simulation import Terminated, clear_stop_request, request_stop, sigterm_handler, sigterm_is_ours
 
 __all__ = ["Campaign", "RunSpec", "CampaignError", "RunInterrupted", "StopOnSigterm"]
 
@@ -89,8 +88,7 @@ class StopOnSigterm(WorkerPlugin):
     name = "grainlab-stop-on-sigterm"
 
     def setup(self, worker=None):
-        if threading.current_thread() is threading.main_thread() and \
-                signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        if sigterm_is_ours():
             signal.signal(signal.SIGTERM, _request_stop_on_sigterm)
 
     def teardown(self, worker=None):
@@ -189,22 +187,9 @@ def _run_program(directory, prepared, spec):
             "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
 
 
-@contextmanager
-def _sigterm_raises_terminated():
-    """SIGTERM raises Terminated in the campaign's main thread, which waits on dask (a flag would
-    not wake it); left alone off the main thread or where SIGTERM already has a handler."""
-    def handler(signum, frame):
-        raise Terminated("SIGTERM: the campaign is stopping")
-
-    if threading.current_thread() is not threading.main_thread() or \
-            signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
-        yield
-        return
-    signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+def _raise_terminated(signum, frame):
+    # the campaign's main thread waits on dask: a flag would not wake it, an exception does
+    raise Terminated("SIGTERM: the campaign is stopping")
 
 
 # ------------------------------------------------------------------------------ the campaign
@@ -347,7 +332,7 @@ class Campaign:
         submitted = {}                 # dask key -> future, of the tasks not yet collected
         try:
             client.register_plugin(StopOnSigterm(), name=StopOnSigterm.name)
-            with _sigterm_raises_terminated():
+            with sigterm_handler(_raise_terminated):
                 self._schedule(client, directory, todo, prepare_only, threads_per_worker, progress, log, submitted,
                                as_completed)
         except KeyboardInterrupt:

@@ -77,20 +77,30 @@ def stop_requested() -> bool:
     return _STOP.is_set()
 
 
+def sigterm_is_ours() -> bool:
+    """Whether this thread may take SIGTERM over: the main thread (the only one that can hold
+    handlers), with SIGTERM still at its default action (a handler of the user's or of a
+    framework, such as the ``dask worker`` command's, stays in charge)."""
+    return threading.current_thread() is threading.main_thread() and \
+        signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
 @contextmanager
-def _sigterm_requests_stop():
-    """While the body runs, SIGTERM requests a stop instead of killing the process: only in the
-    main thread (the only one that can hold handlers) and only where SIGTERM still has its
-    default action, so a handler of the user's or of a framework stays in charge."""
-    if threading.current_thread() is not threading.main_thread() or \
-            signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+def sigterm_handler(handler):
+    """While the body runs, SIGTERM calls ``handler(signum, frame)`` instead of killing the
+    process, where :func:`sigterm_is_ours`; the default action comes back after."""
+    if not sigterm_is_ours():
         yield
         return
-    signal.signal(signal.SIGTERM, lambda signum, frame: _STOP.set())
+    signal.signal(signal.SIGTERM, handler)
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _stop_on_signal(signum, frame):
+    _STOP.set()
 
 
 @dataclass(frozen=True)
@@ -644,7 +654,7 @@ class Simulation:
         start = self.steps
         bar = self._progress_bar(max_steps)
         try:
-            with _sigterm_requests_stop():
+            with sigterm_handler(_stop_on_signal):
                 self._advance_chunks(done, max_steps, callback, every, stop_at, time_end, test_every, start, bar)
         except KeyboardInterrupt:          # Ctrl-C, or Terminated (SIGTERM, request_stop)
             if self.checkpoint:
