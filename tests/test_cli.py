@@ -58,6 +58,8 @@ def test_oedometer_commands_refuse_bad_input(tmp_path, capsys):
     assert not (tmp_path / "c").exists()                      # refused before anything is written
     assert main(["oedometer", "report", "--dir", str(tmp_path / "none")]) == 2
     assert "no campaign" in capsys.readouterr().err
+    assert main(["oedometer", "status", "--dir", str(tmp_path / "none")]) == 2
+    assert "no campaign" in capsys.readouterr().err
 
 
 def test_oedometer_run_passes_the_dl_recipe_to_the_preparations(tmp_path, monkeypatch, capsys):

@@ -1,5 +1,5 @@
 """Command line: ``grainlab info``, ``grainlab demo`` (= ``grainlab ddpc demo``, the main job),
-``grainlab tomo demo`` (projections of the built-in sample) and ``grainlab oedometer run|report``
+``grainlab tomo demo`` (projections of the built-in sample) and ``grainlab oedometer run|status|report``
 (DEM campaigns of thesis ch. 4 on dask, and their tables and figures)."""
 from __future__ import annotations
 
@@ -178,6 +178,29 @@ def _oedometer_run(args) -> int:
     return 0
 
 
+def _oedometer_status(args) -> int:
+    from grainlab.dem.campaign import Campaign, CampaignError
+
+    try:
+        campaign = Campaign.open(args.dir)
+    except CampaignError as err:
+        print(f"grainlab oedometer status: {err}", file=sys.stderr)
+        return 2
+    runs = campaign.progress()
+    if args.json:
+        print(json.dumps({"campaign": str(campaign.directory), "runs": runs}))
+        return 0
+    print(f"campaign {campaign.directory}: {_counts({r['name']: r['status'] for r in runs})}")
+    print("| run | status | stops done | running stop | checkpoint step | initial state |")
+    print("|---|---|---|---|---|---|")
+    for r in runs:
+        running = f"{r['done'] + 1} ({r['phase']})" if r["status"] == "interrupted" and r["phase"] else ""
+        step = "" if r["checkpoint"] is None else str(r["checkpoint"])
+        print(f"| {r['name']} | {r['status']} | {r['done']}/{r['stops']} | {running} | {step} | "
+              f"{'prepared' if r['prepared'] else 'not yet'} |")
+    return 0
+
+
 def _oedometer_report(args) -> int:
     from grainlab.dem.report import table_markdown, write_report
 
@@ -278,6 +301,10 @@ def main(argv=None) -> int:
                    help="pool the preparation summaries (DIR/preparations/*.json) of another campaign or "
                         "results folder into Table 4.1 (repeatable)")
     r.set_defaults(func=_oedometer_report)
+    r = oed_sub.add_parser("status", help="where each run of a campaign stands (safe while it runs)")
+    r.add_argument("--dir", default="oedometer-campaign", help="campaign directory")
+    r.add_argument("--json", action="store_true", help="one JSON object instead of the table")
+    r.set_defaults(func=_oedometer_status)
     args = parser.parse_args(argv)
     return args.func(args)
 

@@ -19,6 +19,7 @@ from dataclasses import asdict
 import numpy as np
 import pytest
 
+from grainlab.cli import main
 from grainlab.dem import Simulation
 from grainlab.dem.campaign import Campaign, CampaignError
 from grainlab.dem.oedometer import ProgramError, read_run, run_program
@@ -161,7 +162,7 @@ def test_an_interrupted_run_is_resumed_by_the_next_call(campaign):
 
 
 @pytest.mark.parametrize("signalled", ["client", "worker"])
-def test_sigterm_stops_a_task_at_a_checkpoint_and_the_next_call_resumes(campaign, signalled):
+def test_sigterm_stops_a_task_at_a_checkpoint_and_the_next_call_resumes(campaign, signalled, capsys):
     """SIGTERM to the campaign's process (``kill``): the running task writes its checkpoint at
     the end of its current chunk, and the call raises Terminated.  SIGTERM to a worker process
     (a batch scheduler signals every process of a job): that task does the same and fails with
@@ -201,6 +202,18 @@ def test_sigterm_stops_a_task_at_a_checkpoint_and_the_next_call_resumes(campaign
         # the checkpoint is the stop's own: the task reported the step it holds
         stopped_at = Simulation.load(work / "current.h5").steps
         assert any(f"stopped at step {stopped_at};" in line for line in log), log
+        # `grainlab oedometer status` reads the same from the files
+        assert main(["oedometer", "status", "--dir", str(c.directory), "--json"]) == 0
+        runs = {r["name"]: r for r in json.loads(capsys.readouterr().out)["runs"]}
+        assert runs[run.name]["status"] == "interrupted" and runs[run.name]["checkpoint"] == stopped_at
+        assert runs[run.name]["phase"] in ("path", "equilibrate") and runs[run.name]["done"] in (0, 1)
+        assert runs[run.name]["stops"] == 2 and runs[run.name]["prepared"]
+        other = next(name for name in runs if name != run.name)
+        assert runs[other]["status"] == "finished" and runs[other]["done"] == 2
+        assert main(["oedometer", "status", "--dir", str(c.directory)]) == 0
+        table = capsys.readouterr().out
+        assert "1 finished, 1 interrupted, 0 pending" in table
+        assert f"| {run.name} | interrupted | {runs[run.name]['done']}/2 |" in table and f"| {stopped_at} |" in table
         c2.run(client=client, progress=False, log=None)
     assert c2.status()[run.name] == "finished"
     resumed = read_run(path)

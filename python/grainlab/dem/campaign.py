@@ -258,12 +258,42 @@ class Campaign:
 
     def status(self) -> dict:
         """name -> "finished" | "interrupted" (a workdir with records or a checkpoint) | "pending"."""
-        out = {}
+        return {run.name: self.status_of(run) for run in self.runs()}
+
+    def progress(self) -> list[dict]:
+        """Where every run stands, from the files alone (safe while the campaign runs): one dict
+        per run with its ``status`` (as :meth:`status`), the ``stops`` of its program, the stops
+        ``done``, the ``phase`` of the running stop ("path" or "equilibrate") and the step of
+        its ``checkpoint`` (None where there is none), and whether its initial state is
+        ``prepared``."""
+        import h5py
+
+        out = []
         for run in self.runs():
             f = self.run_file(run)
-            out[run.name] = ("finished" if f.exists() else
-                             "interrupted" if f.with_name(f.name + ".work").exists() else "pending")
+            work = f.with_name(f.name + ".work")
+            stops = len(named_program(run.program).segments())
+            entry = {"name": run.name, "status": self.status_of(run), "stops": stops,
+                     "done": stops if f.exists() else 0, "phase": None, "checkpoint": None,
+                     "prepared": self.prepared(run.state, run.seed)}
+            if not f.exists() and work.exists():
+                records = sorted(work.glob("record_*.h5"))
+                entry["done"] = max(0, len(records) - 1)        # record 0 is the initial state
+                meta = work / "progress.json"
+                if meta.exists():
+                    entry["phase"] = json.loads(meta.read_text()).get("phase")
+                if (work / "current.h5").exists():
+                    try:
+                        with h5py.File(work / "current.h5", "r") as h:
+                            entry["checkpoint"] = int(h.attrs["steps"])
+                    except OSError:            # being replaced right now
+                        pass
+            out.append(entry)
         return out
+
+    def status_of(self, run: RunSpec) -> str:
+        f = self.run_file(run)
+        return "finished" if f.exists() else "interrupted" if f.with_name(f.name + ".work").exists() else "pending"
 
     def index(self) -> list[dict]:
         """The finished runs (from index.json, completed from the run files on disk)."""
