@@ -11,7 +11,9 @@ when ``Simulation.strain_to_stress`` reports the collapse (sigma1 below 1 % of i
 
 Printed, one JSON line per inertial number: the outcome, steps, axial strain at the end, the
 peak sigma1 and the strain at the peak, z at the start, the peak and the end, and the stress
-ratio sigma2/sigma1 at the peak; then one line with the preparation's friction mobilisation.
+ratio sigma2/sigma1 at the peak; before them, one line with the preparation's friction
+mobilisation.  ``--drained STRAIN``: the control experiment instead (axes 2 and 3 held at their
+start stresses rather than fixed, to axial strain STRAIN; see ``drained_path``).
 
     PYTHONPATH=$PWD/python:$PWD python benchmarks/study_lli_collapse.py --workdir /tmp/lli \\
         --seed 0 --inertial-numbers 1e-5,5e-6,3e-6,2e-6
@@ -85,6 +87,39 @@ def loading_path(start: Path, inertial_number: float, target: float, friction: f
             "wall_s": round(time.perf_counter() - t0, 1)}
 
 
+def drained_path(start: Path, inertial_number: float, max_strain: float, friction: float, sample_every: int,
+                 cell_mass_fraction: float = 1e-3) -> dict:
+    """The control experiment: axis 1 strained at the rate of ``inertial_number`` at the start
+    stress, axes 2 and 3 held at their start stresses (a drained triaxial compression) instead
+    of fixed, to ``max_strain``.  A collapse that comes from shearing a contractant pack at
+    nearly constant volume (static liquefaction) cannot happen here: the pack may contract."""
+    sim = dem.Simulation.load(start)
+    sim.friction = friction
+    s0 = sim.stress()
+    rate = sim.rate_for_inertial_number(inertial_number, float(s0[0, 0]))
+    # mixed control (no public method: the library's paths are oedometric or isotropic); the
+    # lateral lengths follow their stresses with the preparations' cell mass, at most at `rate`
+    sim._set_control(modes=["strain_rate", "stress", "stress"], strain_rate=[rate, 0.0, 0.0],
+                     target_stress=[0.0, float(s0[1, 1]), float(s0[2, 2])], max_strain_rate=rate,
+                     cell_mass=cell_mass_fraction * float(sim.masses.sum()))
+    cell0, steps0, z0 = sim.cell.copy(), sim.steps, sim.coordination_number()
+    peak, outcome = float(s0[0, 0]), "reached"
+    t0 = time.perf_counter()
+    while math.log(cell0[0] / sim.cell[0]) < max_strain:
+        sim.run(steps=sample_every)
+        sigma1 = float(sim.stress()[0, 0])
+        peak = max(peak, sigma1)
+        if sigma1 < 1e-2 * float(s0[0, 0]):
+            outcome = "collapsed"
+            break
+    s = sim.stress()
+    return {"path": "drained", "inertial_number": inertial_number, "outcome": outcome, "steps": sim.steps - steps0,
+            "strain": math.log(cell0[0] / sim.cell[0]), "volumetric_strain": float(np.log(np.prod(cell0 / sim.cell))),
+            "sigma1_end": float(s[0, 0]), "sigma_lateral_end": [float(s[1, 1]), float(s[2, 2])],
+            "sigma_lateral_start": [float(s0[1, 1]), float(s0[2, 2])], "peak_sigma1": peak,
+            "z_start": z0, "z_end": sim.coordination_number(), "wall_s": round(time.perf_counter() - t0, 1)}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--workdir", type=Path, required=True, help="where the preparation is made and kept")
@@ -94,6 +129,8 @@ def main(argv=None) -> int:
     p.add_argument("--target", type=float, default=3.162e4, help="sigma1 of the first stop (Pa)")
     p.add_argument("--friction", type=float, default=0.3)
     p.add_argument("--sample-every", type=int, default=1000, help="steps between samples of the peak")
+    p.add_argument("--drained", type=float, default=None, metavar="STRAIN",
+                   help="instead: the drained control path (lateral stresses held) to this axial strain")
     p.add_argument("--threads", type=int, default=None)
     args = p.parse_args(argv)
     if args.threads:
@@ -103,8 +140,11 @@ def main(argv=None) -> int:
     emit({"study": "lli_collapse", "n": args.n, "seed": args.seed,
           "mobilisation": mobilisation(dem.Simulation.load(start), args.friction)})
     for value in args.inertial_numbers.split(","):
-        emit({"study": "lli_collapse", "n": args.n, "seed": args.seed, "threads": grainlab.get_num_threads(),
-              **loading_path(start, float(value), args.target, args.friction, args.sample_every)})
+        if args.drained is not None:
+            result = drained_path(start, float(value), args.drained, args.friction, args.sample_every)
+        else:
+            result = loading_path(start, float(value), args.target, args.friction, args.sample_every)
+        emit({"study": "lli_collapse", "n": args.n, "seed": args.seed, "threads": grainlab.get_num_threads(), **result})
     return 0
 
 
