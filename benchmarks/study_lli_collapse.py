@@ -88,19 +88,21 @@ def loading_path(start: Path, inertial_number: float, target: float, friction: f
 
 
 def drained_path(start: Path, inertial_number: float, max_strain: float, friction: float, sample_every: int,
-                 cell_mass_fraction: float = 1e-3) -> dict:
+                 lateral_rate_cap: float = 1.0, cell_mass_fraction: float = 1e-3) -> dict:
     """The control experiment: axis 1 strained at the rate of ``inertial_number`` at the start
     stress, axes 2 and 3 held at their start stresses (a drained triaxial compression) instead
     of fixed, to ``max_strain``.  A collapse that comes from shearing a contractant pack at
-    nearly constant volume (static liquefaction) cannot happen here: the pack may contract."""
+    nearly constant volume (static liquefaction) cannot happen here: the pack may contract, at
+    up to ``lateral_rate_cap`` times the axial rate on each lateral axis."""
     sim = dem.Simulation.load(start)
     sim.friction = friction
     s0 = sim.stress()
     rate = sim.rate_for_inertial_number(inertial_number, float(s0[0, 0]))
     # mixed control (no public method: the library's paths are oedometric or isotropic); the
-    # lateral lengths follow their stresses with the preparations' cell mass, at most at `rate`
+    # lateral lengths follow their stresses with the preparations' cell mass
     sim._set_control(modes=["strain_rate", "stress", "stress"], strain_rate=[rate, 0.0, 0.0],
-                     target_stress=[0.0, float(s0[1, 1]), float(s0[2, 2])], max_strain_rate=rate,
+                     target_stress=[0.0, float(s0[1, 1]), float(s0[2, 2])],
+                     max_strain_rate=lateral_rate_cap * rate,
                      cell_mass=cell_mass_fraction * float(sim.masses.sum()))
     cell0, steps0, z0 = sim.cell.copy(), sim.steps, sim.coordination_number()
     peak, outcome = float(s0[0, 0]), "reached"
@@ -113,7 +115,8 @@ def drained_path(start: Path, inertial_number: float, max_strain: float, frictio
             outcome = "collapsed"
             break
     s = sim.stress()
-    return {"path": "drained", "inertial_number": inertial_number, "outcome": outcome, "steps": sim.steps - steps0,
+    return {"path": "drained", "lateral_rate_cap": lateral_rate_cap, "inertial_number": inertial_number,
+            "outcome": outcome, "steps": sim.steps - steps0,
             "strain": math.log(cell0[0] / sim.cell[0]), "volumetric_strain": float(np.log(np.prod(cell0 / sim.cell))),
             "sigma1_end": float(s[0, 0]), "sigma_lateral_end": [float(s[1, 1]), float(s[2, 2])],
             "sigma_lateral_start": [float(s0[1, 1]), float(s0[2, 2])], "peak_sigma1": peak,
@@ -131,6 +134,8 @@ def main(argv=None) -> int:
     p.add_argument("--sample-every", type=int, default=1000, help="steps between samples of the peak")
     p.add_argument("--drained", type=float, default=None, metavar="STRAIN",
                    help="instead: the drained control path (lateral stresses held) to this axial strain")
+    p.add_argument("--lateral-rate-cap", type=float, default=1.0,
+                   help="--drained: the lateral strain rates' cap, in axial rates (default 1)")
     p.add_argument("--threads", type=int, default=None)
     args = p.parse_args(argv)
     if args.threads:
@@ -141,7 +146,8 @@ def main(argv=None) -> int:
           "mobilisation": mobilisation(dem.Simulation.load(start), args.friction)})
     for value in args.inertial_numbers.split(","):
         if args.drained is not None:
-            result = drained_path(start, float(value), args.drained, args.friction, args.sample_every)
+            result = drained_path(start, float(value), args.drained, args.friction, args.sample_every,
+                                  args.lateral_rate_cap)
         else:
             result = loading_path(start, float(value), args.target, args.friction, args.sample_every)
         emit({"study": "lli_collapse", "n": args.n, "seed": args.seed, "threads": grainlab.get_num_threads(), **result})
