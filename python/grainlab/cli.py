@@ -145,8 +145,8 @@ def _ddpc_demo(args) -> int:
     return 0
 
 
-def _counts(status: dict) -> str:
-    values = list(status.values())
+def _counts(statuses) -> str:
+    values = list(statuses)
     return ", ".join(f"{values.count(k)} {k}" for k in ("finished", "interrupted", "pending"))
 
 
@@ -171,7 +171,7 @@ def _oedometer_run(args) -> int:
         return 1
     except KeyboardInterrupt as err:    # Ctrl-C, or SIGTERM (Terminated): the running tasks checkpointed
         print(f"grainlab oedometer run: stopped ({'SIGTERM' if isinstance(err, Terminated) else 'Ctrl-C'}); "
-              f"runs {_counts(campaign.status())}; run the same command again to resume", file=sys.stderr)
+              f"runs {_counts(campaign.status().values())}; run the same command again to resume", file=sys.stderr)
         return 143 if isinstance(err, Terminated) else 130
     print(json.dumps({"campaign": str(campaign.directory), "finished_runs": len(index),
                       "status": campaign.status()}))
@@ -190,7 +190,7 @@ def _oedometer_status(args) -> int:
     if args.json:
         print(json.dumps({"campaign": str(campaign.directory), "runs": runs}))
         return 0
-    print(f"campaign {campaign.directory}: {_counts({r['name']: r['status'] for r in runs})}")
+    print(f"campaign {campaign.directory}: {_counts(r['status'] for r in runs)}")
     print("| run | status | stops done | running stop | checkpoint step | initial state |")
     print("|---|---|---|---|---|---|")
     for r in runs:

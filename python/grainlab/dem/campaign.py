@@ -67,12 +67,6 @@ def _stopped_on_request(task):
         raise RunInterrupted(str(err)) from None
 
 
-def _ask_to_stop() -> bool:
-    """Run on every worker (``Client.run``) when the campaign is stopped."""
-    request_stop()
-    return True
-
-
 def _request_stop_on_sigterm(signum, frame):
     request_stop()
     signal.signal(signal.SIGTERM, signal.SIG_DFL)       # a second SIGTERM kills
@@ -335,7 +329,7 @@ class Campaign:
         Ctrl-C or SIGTERM during the call: every running task is asked to checkpoint and stop,
         the call waits up to ``stop_timeout`` seconds for them and raises KeyboardInterrupt
         (:class:`~grainlab.dem.simulation.Terminated` for SIGTERM); the next call resumes."""
-        from distributed import Client, LocalCluster, as_completed
+        from distributed import Client, LocalCluster
 
         self._save_meta()
         for sub in ("preparations", "runs"):
@@ -359,15 +353,14 @@ class Campaign:
                                        processes=True, dashboard_address=":0")
                 client = Client(cluster)
         directory = str(self.directory.resolve())
-        submitted = {}                 # dask key -> future, of the tasks not yet collected
+        running = {}                   # dask key -> (job key, future) of the tasks handed out, not collected
         try:
             client.register_plugin(StopOnSigterm(), name=StopOnSigterm.name)
             with sigterm_handler(_raise_terminated):
-                self._schedule(client, directory, todo, prepare_only, threads_per_worker, progress, log, submitted,
-                               as_completed)
+                self._schedule(client, directory, todo, prepare_only, threads_per_worker, progress, log, running)
         except KeyboardInterrupt:
-            if submitted:
-                self._stop_tasks(client, submitted, stop_timeout, log)
+            if running:
+                self._stop_tasks(client, [future for _, future in running.values()], stop_timeout, log)
             raise
         finally:
             try:
@@ -380,20 +373,20 @@ class Campaign:
                     cluster.close()
         return self.index()
 
-    def _stop_tasks(self, client, submitted, timeout, log):
+    def _stop_tasks(self, client, futures, timeout, log):
         """Ask the workers to checkpoint their running tasks and wait for the tasks to end."""
         from distributed import wait
 
         if log:
-            log(f"stopping: asking {len(submitted)} running task(s) to checkpoint (waiting up to {timeout:.0f} s)")
+            log(f"stopping: asking {len(futures)} running task(s) to checkpoint (waiting up to {timeout:.0f} s)")
         try:
-            client.run(_ask_to_stop)
-            wait(list(submitted.values()), timeout=timeout)
+            client.run(request_stop)
+            wait(futures, timeout=timeout)
         except Exception as err:       # a worker already gone: its periodic checkpoint stands
             if log:
                 log(f"stopping: {type(err).__name__}: {err}")
         if log:
-            for future in submitted.values():
+            for future in futures:
                 try:
                     err = future.exception(timeout=30) if future.status == "error" else None
                 except Exception as fetch_error:     # the scheduler or worker is gone
@@ -401,9 +394,11 @@ class Campaign:
                 outcome = str(err) if isinstance(err, RunInterrupted) else f"status {future.status}"
                 log(f"stopping: {future.key}: {outcome}")
 
-    def _schedule(self, client, directory, todo, prepare_only, threads_per_worker, progress, log, submitted,
-                  as_completed):
-        """Hand the jobs to dask as workers free up, collect results, index finished runs."""
+    def _schedule(self, client, directory, todo, prepare_only, threads_per_worker, progress, log, running):
+        """Hand the jobs to dask as workers free up, collect results, index finished runs;
+        ``running`` (the caller's, for a stop) holds the tasks handed out and not collected."""
+        from distributed import as_completed
+
         # Jobs in order: every preparation before any loading program (Table 4.1 first), in
         # the thesis's order of states and then seeds.  A job is handed to dask only when a
         # worker thread is free: dask pre-assigns ready tasks (two per single-threaded worker)
@@ -443,7 +438,7 @@ class Campaign:
             from tqdm.auto import tqdm
             bar = tqdm(total=len(reported), unit="run", desc="oedometer campaign")
         slots = max(1, sum(client.nthreads().values()))
-        waiting, results, running, failed = list(jobs), {}, {}, {}   # failed: key -> message
+        waiting, results, failed = list(jobs), {}, {}   # failed: key -> message
         pool = as_completed()
 
         def finish(key, message=None):
@@ -463,14 +458,12 @@ class Campaign:
                 elif all(d in results for d in deps):
                     waiting.remove(key)
                     fut = jobs[key]["call"]([results[d] for d in deps])
-                    running[fut.key] = key
-                    submitted[fut.key] = fut
+                    running[fut.key] = (key, fut)
                     pool.add(fut)
             if not running:
                 break
             fut = next(pool)
-            key = running.pop(fut.key)
-            submitted.pop(fut.key, None)
+            key, _ = running.pop(fut.key)
             job = jobs[key]
             try:
                 results[key] = entry = fut.result()
