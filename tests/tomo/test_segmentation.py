@@ -89,6 +89,44 @@ def test_choose_h_on_two_touching_balls():
         choose_h(d, n_grains=5)
 
 
+def test_seeds_of_a_plateau_maximum_are_one_seed():
+    """The h-dome's regional maxima, not h_maxima's summits: a maximum made of two equal peaks
+    across a shallow saddle is one maximum of dynamic 5.83 (1-D: the saddle is 0.17 below)."""
+    d = np.array([0, 1, 2, 3, 4, 5, 5.83, 5.66, 5.83, 5, 4, 3, 2, 1, 0.0])
+    from skimage.morphology import h_maxima
+    assert ndimage.label(h_maxima(d, 2.5))[1] == 2          # what the former seeding kept
+    assert seeds(d, 0.1).max() == 2                          # h below the saddle's 0.17: two domes
+    for h in (0.2, 0.5, 2.5, 5.0, 5.8):
+        assert seeds(d, h).max() == 1
+    assert seeds(d, 5.9).max() == 0                          # no dome of that height
+    two = np.r_[d, d]                                        # two separate grains: two seeds
+    assert seeds(two, 2.5).max() == 2
+
+
+def test_convex_grain_with_two_equal_distance_peaks_gets_one_seed():
+    """A voxelised ellipsoid (convex: one grain) whose distance map has two equal maxima, 5.099
+    voxels, in separate components of h_maxima for every h: one seed and one label at any h
+    below its height."""
+    from scipy.spatial.transform import Rotation
+    from skimage.morphology import h_maxima
+
+    axes = np.array([8.11007597, 7.87924544, 5.2186082])
+    rot = Rotation.from_rotvec([0.5726592, -1.22417569, 2.61725379]).as_matrix()
+    centre = np.array([0.22001112, -0.36709399, -0.01683068])
+    n = 22
+    xyz = np.stack(np.mgrid[:n, :n, :n][::-1], -1) - (n - 1) / 2 - centre
+    grain = (((xyz @ rot) / axes) ** 2).sum(-1) <= 1
+    d = distance_map(grain)
+    full = np.ones((3, 3, 3))
+    assert all(ndimage.label(h_maxima(d, h), structure=full)[1] == 2 for h in (0.5, 1, 2, 3, 4, 5))
+    for h in (0.25, 0.5, 1, 2, 3, 4, 5):
+        assert seeds(d, h).max() == 1
+    vol = Volume(np.pad(grain, 3).astype(np.float64), 1.0)
+    for count in (None, 1):            # the plateau choice of h, and the thesis's count
+        with pytest.warns(SegmentationWarning, match="one label"):      # a one-grain volume says so
+            assert segment(vol, diffusion_iterations=0, n_grains_in_region=count).n_grains == 1
+
+
 def test_quality_flags_splits_and_merges():
     truth = np.zeros((10, 10, 10), dtype=np.int32)
     truth[:, :, :3] = 1

@@ -9,9 +9,10 @@ The chain of the thesis, on scikit-image / SciPy where they do the step well:
    container, three-class Otsu (``threshold_multiotsu``) keeps only the densest class (the
    grains), the middle one being the container wall;
 3. Euclidean distance map of the binary image (``scipy.ndimage.distance_transform_edt``);
-4. seeds: the regional maxima of the distance map that survive a dynamic of h -- the geodesic
-   reconstruction of (distance - h) under the distance (``skimage.morphology.h_maxima``);
-   :func:`choose_h` picks h so that every grain of a sub-region gets exactly one seed;
+4. seeds: the maxima of the distance map whose dynamic is at least h, one seed per h-dome: the
+   regional maxima of the geodesic reconstruction of (distance - h) under the distance
+   (``skimage.morphology.reconstruction``, ``local_maxima``); :func:`choose_h` picks h so that
+   every grain of a sub-region gets exactly one seed;
 5. marker watershed of -distance inside the binary image (``skimage.segmentation.watershed``).
 
 :func:`segment` runs the chain and returns a :class:`Segmentation`; :func:`quality` compares
@@ -105,13 +106,24 @@ def distance_map(binary, voxel_size=1.0) -> np.ndarray:
 
 
 def seeds(distance, h: float) -> np.ndarray:
-    """Seeds: the h-maxima of the distance map (maxima of dynamic >= h, found by geodesic
-    reconstruction of distance - h under distance), labelled 1..n (connectivity: full)."""
+    """Seeds: one per maximum of the distance map whose dynamic is at least h, labelled 1..n
+    (connectivity: full).
+
+    The geodesic reconstruction by dilation of (distance - h) under the distance caps every
+    dome of height >= h at its summit minus h; the regional maxima of that reconstruction are
+    the plateaus on top of those caps, one per h-dome (Soille, *Morphological Image Analysis*,
+    sec. 6.3.3).  Summits of one dome joined above (summit - h) share its plateau: a convex grain
+    whose distance map has two equal peaks across a shallow saddle, common for a voxelised
+    ellipsoid, gets one seed.  ``skimage.morphology.h_maxima`` marks every point within h of
+    the dome's top instead, so each of those summits would keep a seed of its own for any h up
+    to their height.  Only plateaus above 0 count: the background is not a dome.
+    """
     sk = _skimage()
     d = np.asarray(distance, dtype=np.float64)
-    if not h > 0:
-        raise ValueError(f"h must be positive, got {h!r}")
-    peaks = sk.morphology.h_maxima(d, h) & (d > 0)
+    if not (np.isfinite(h) and h > 0):
+        raise ValueError(f"h must be a positive finite dynamic (voxels), got {h!r}")
+    capped = sk.morphology.reconstruction(d - h, d, method="dilation")
+    peaks = sk.morphology.local_maxima(capped, connectivity=d.ndim, allow_borders=True) & (capped > 0)
     lab, _ = ndimage.label(peaks, structure=np.ones((3,) * d.ndim))
     return lab
 
@@ -120,14 +132,17 @@ def choose_h(distance, region=None, n_grains: int | None = None, h_values=None):
     """Pick the dynamic h of :func:`seeds`.
 
     On the sub-region ``region`` (a tuple of slices; default the whole volume) the number of
-    seeds is counted for every h in ``h_values`` (default 0.25 ... 10 voxels).  With
-    ``n_grains`` (grains counted by eye in the region, as in the thesis) h is the middle of the
-    range of h giving exactly that count; without it, the middle of the longest range of h
-    over which the count does not change (the stable plateau).  Returns (h, h_values, counts).
+    seeds is counted for every h in ``h_values`` (default 40 values spaced geometrically from
+    0.25 to 10 voxels).  With ``n_grains`` (grains counted by eye in the region, as in the
+    thesis) h is the middle of the range of h giving exactly that count; without it, the middle
+    of the longest range of h over which the count does not change (the stable plateau).
+    Ranges are measured on the grid of ``h_values``: the default geometric grid weighs them
+    by log h, so a count that holds from 1 to 2 voxels is as stable as one from 4 to 8 (the
+    dynamic of a grain's maximum scales with the grain).  Returns (h, h_values, counts).
     """
     d = np.asarray(distance, dtype=np.float64)
     sub = d if region is None else d[region]
-    hs = np.asarray(h_values if h_values is not None else np.arange(0.25, 10.01, 0.25), dtype=np.float64)
+    hs = np.asarray(h_values if h_values is not None else np.geomspace(0.25, 10.0, 40), dtype=np.float64)
     counts = np.array([seeds(sub, h).max() for h in hs])
     if n_grains is not None:
         ok = np.flatnonzero(counts == int(n_grains))
