@@ -13,8 +13,10 @@ iterate is clipped at 0 (attenuation is non-negative) unless ``nonnegative=False
 
 Stopping: the relative residual epsilon = ||A x - b|| / ||b|| (2.39) after every full pass;
 the run stops when epsilon <= ``target`` (the discrepancy principle: target = tau x the
-relative noise level, :func:`discrepancy_target`), when epsilon improves by less than
-``stall`` relative in one pass, or after ``iterations`` passes.  :func:`snr` and
+relative noise level, :func:`discrepancy_target`), when the target is out of reach within the
+cap (epsilon levels off above it: data that no voxel image explains, see :func:`sart`), when epsilon improves
+by less than ``stall`` relative in one pass, or after ``iterations`` passes; ``stopped`` and
+``message`` say which.  :func:`snr` and
 :func:`noise_sigma` estimate the noise from two scans of the same state, (2.40)-(2.41).
 """
 from __future__ import annotations
@@ -31,20 +33,62 @@ from .geometry import Geometry
 from .projector import backproject, check_projection_data, check_subrays, project, vector_geometry
 from .volume import Volume
 
-__all__ = ["sart", "SartResult", "snr", "noise_sigma", "relative_noise", "discrepancy_target", "air_offset"]
+__all__ = ["sart", "SartResult", "SART_STOPS", "snr", "noise_from_differences", "noise_sigma", "relative_noise", "discrepancy_target", "air_offset"]
 
 
 @dataclass
 class SartResult:
     """Outcome of :func:`sart`: the reconstructed ``volume``, ``epsilon`` (2.39) after each pass
     (``epsilon[0]`` for the initial iterate), the number of passes ``iterations``, why it
-    ``stopped`` (``"target"``, ``"stalled"`` or ``"iterations"``) and the wall ``seconds``."""
+    ``stopped`` (one of :data:`SART_STOPS`), a ``message`` saying so in words, and the wall
+    ``seconds``."""
 
     volume: Volume
     epsilon: list = field(default_factory=list)
     iterations: int = 0
     stopped: str = ""
     seconds: float = 0.0
+    message: str = ""
+
+
+#: Why :func:`sart` stopped: the discrepancy target reached, the target out of reach (epsilon
+#: levels off above it), a pass that improved epsilon by less than ``stall``, the pass cap.
+SART_STOPS = ("target", "unreachable", "stalled", "iterations")
+
+
+def _predicted_at_cap(eps: list, cap: int, fit: int = 4) -> float | None:
+    """epsilon predicted at pass ``cap`` from the decay of the last ``fit`` decrements
+    d_k = eps_(k-1) - eps_k, or None when they do not all decrease epsilon.
+
+    SART's residual does not fall geometrically: as the coarse components of the image are
+    fitted, the fine ones take over and the per-pass ratio creeps towards 1.  A power law
+    d_k = C k^-p, fitted to ln d_k against ln k by least squares, follows that tail (measured
+    on an analytic sphere SART cannot fit exactly: from pass 5 on it predicts epsilon at pass 80
+    to 3 % of the gap, where a geometric tail is short by a factor of 2)."""
+    k = len(eps) - 1                              # passes done
+    if k < fit + 1 or cap <= k:
+        return None
+    d = -np.diff(np.asarray(eps[-fit - 1:], dtype=np.float64))
+    if not np.all(d > 0):
+        return None
+    passes = np.arange(k - fit + 1, k + 1, dtype=np.float64)
+    slope, intercept = np.polyfit(np.log(passes), np.log(d), 1)
+    future = np.arange(k + 1, cap + 1, dtype=np.float64)
+    return float(eps[-1] - np.sum(np.exp(intercept + slope * np.log(future))))
+
+
+def _out_of_reach(eps: list, target: float, cap: int, passes: int = 3) -> float | None:
+    """epsilon predicted at pass ``cap`` when, in each of the last ``passes`` passes, the decay
+    so far (:func:`_predicted_at_cap`) would gain less than 80 % of the gap to the target by the
+    cap, else None: the target is not reached within the cap."""
+    if len(eps) < passes + 6:
+        return None
+    predicted = None
+    for k in range(len(eps) - passes + 1, len(eps) + 1):
+        predicted = _predicted_at_cap(eps[:k], cap)
+        if predicted is None or not eps[k - 1] - predicted < 0.8 * (eps[k - 1] - target):
+            return None
+    return predicted
 
 
 def _pair(b1, b2, affine: bool = False):
@@ -80,6 +124,20 @@ def noise_sigma(b1, b2, affine: bool = False) -> float:
     difference of two independent scans has twice the variance).  ``affine`` as in :func:`snr`."""
     a, b = _pair(b1, b2, affine)
     return float(np.linalg.norm(b - a) / np.sqrt(2.0 * a.size))
+
+
+def noise_from_differences(projections) -> float:
+    """Per-pixel noise standard deviation of one scan, from its second differences along the
+    detector rows: for white noise of deviation s, x_(j-1) - 2 x_j + x_(j+1) has deviation
+    sqrt(6) s, while a signal that is locally linear contributes nothing, so the robust spread
+    1.4826 median |second difference| / sqrt(6) estimates s (grain edges, a minority of the
+    pixels, move the median little).  For a single scan, where (2.40)-(2.41) would need two;
+    photon noise varies with the signal and this is its typical (median) value."""
+    p = float_array("projections", projections).astype(np.float64)
+    if p.ndim not in (2, 3) or p.shape[-1] < 3:
+        raise ValueError(f"projections must be (angles, [rows,] cols) with at least 3 columns, got shape {p.shape}")
+    d2 = p[..., :-2] - 2.0 * p[..., 1:-1] + p[..., 2:]
+    return float(1.4826 * np.median(np.abs(d2)) / np.sqrt(6.0))
 
 
 def relative_noise(b1, b2, affine: bool = False) -> float:
@@ -152,8 +210,8 @@ def _load_checkpoint(path, shape, fingerprint):
 
 def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int = 50, subsets: int = 1,
          relaxation: float = 1.0, nonnegative: bool = True, target: float | None = None, stall: float = 1e-3,
-         x0: Volume | None = None, method: str = "jacobs", checkpoint=None, checkpoint_every: int = 5,
-         progress: bool = False, subrays: int = 1) -> SartResult:
+         x0: Volume | None = None, method: str = "joseph", checkpoint=None, checkpoint_every: int = 5,
+         progress: bool = False, subrays: int = 2) -> SartResult:
     """Reconstruct a volume from projections with SART (``subsets = 1``) or OS-SART.
 
     Parameters
@@ -165,13 +223,22 @@ def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int =
     subsets : number of ordered subsets of angles (1 = SART; more converges faster per pass).
     relaxation : lambda in (0, 2).
     nonnegative : clip the iterate at 0 after each update.
-    target : stop when epsilon (2.39) <= target (see :func:`discrepancy_target`).
+    target : stop when epsilon (2.39) <= target (see :func:`discrepancy_target`).  A target
+        that the data put out of reach -- projections that no voxel image of this model
+        explains (a user's scan: scatter, beam hardening, a sample that moved, a detector
+        response) level off above the noise -- is detected from the decay of epsilon: the run
+        stops ``"unreachable"`` as soon as the decay (a power-law tail fitted to the last passes)
+        shows that the target will not be reached within ``iterations`` passes, and says so,
+        instead of running on to ``stall`` or the cap.
     stall : stop when a pass improves epsilon by less than this fraction.
     x0 : initial iterate (default 0).
+    method : the projection model, ``"joseph"`` by default (the model D-DPC's
+        :func:`~grainlab.ddpc.correlate` uses by default: one system matrix, (2.38)); the chord
+        models ``"jacobs"`` / ``"siddon"`` by name.
     checkpoint : HDF5 path; the iterate is saved there every ``checkpoint_every`` passes and at
         the end, and a run with the same inputs resumes from it.
     progress : show a tqdm bar.
-    subrays : n > 1 makes each pixel the mean of n x n sub-ray line integrals
+    subrays : n > 1 (default 2, as D-DPC's default) makes each pixel the mean of n x n sub-ray line integrals
         (``project(..., beam="mean")``, adjoint ``backproject(..., subrays=n)``): the linear
         form of the integrated beam (3.27) that D-DPC uses with ``subrays=n``, so that the
         system matrix stays the D-DPC model at q = 0 (2.38) up to second order in the spread
@@ -260,6 +327,9 @@ def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int =
             if target is not None and eps[-1] <= target:
                 stopped = "target"
                 break
+            if target is not None and _out_of_reach(eps, target, int(iterations)) is not None:
+                stopped = "unreachable"
+                break
             if eps[-2] - eps[-1] < stall * eps[-2]:
                 stopped = "stalled"
                 break
@@ -267,4 +337,22 @@ def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int =
         bar.close()
     if checkpoint is not None:
         _save_checkpoint(checkpoint, x, eps, it, fingerprint)
-    return SartResult(Volume(x, grid.voxel_size, grid.origin), eps, it, stopped, time.perf_counter() - t0)
+    return SartResult(Volume(x, grid.voxel_size, grid.origin), eps, it, stopped, time.perf_counter() - t0,
+                      _stop_message(stopped, eps, target, stall, it, int(iterations)))
+
+
+def _stop_message(stopped: str, eps: list, target, stall: float, passes: int, cap: int) -> str:
+    e = f"epsilon {100 * eps[-1]:.3g} %"
+    goal = "" if target is None else f" (target {100 * target:.3g} %)"
+    if stopped == "target":
+        return f"reached the discrepancy target: {e}{goal} after {passes} passes"
+    if stopped == "unreachable":
+        at_cap = _out_of_reach(eps, target, cap)
+        return (f"the target is out of reach: {e} after {passes} passes, and its decay predicts "
+                f"{100 * at_cap:.3g} % at the cap of {cap} passes{goal}; the data hold what no voxel image of this "
+                "model explains (scatter, beam hardening, detector response, motion, a gray-level offset: subtract "
+                "air_offset first) -- stopped instead of running on")
+    if stopped == "stalled":
+        return (f"stalled: a pass improved epsilon by less than {stall:g} relative; {e}{goal} after "
+                f"{passes} passes")
+    return f"reached the cap of {passes} passes: {e}{goal}"
