@@ -29,6 +29,7 @@ from scipy.spatial.transform import Rotation
 from .. import _core
 from .geometry import ConeBeam3D, Geometry, VectorGeometry
 from .phantoms import StarGrain, _discretise, _inside_quadric, _quadric_chord, random_star_grain
+from .preprocess import line_integrals_from_counts
 from .projector import project
 from .volume import Volume
 
@@ -532,25 +533,13 @@ class Radiographs:
 
 
 def flat_field_correct(radiographs: Radiographs, dtype=np.float32) -> np.ndarray:
-    """Projections ``-log((I - D) / (F - D))`` (Beer-Lambert, (3.18)); a pixel with
-    ``I - D <= 0`` or ``F - D <= 0`` has no defined log and raises ValueError naming how many."""
+    """Projections ``-log((I - D) / (F - D))`` (Beer-Lambert, (3.18)), by
+    :func:`grainlab.tomo.preprocess.line_integrals_from_counts`; a pixel with ``I - D <= 0`` or
+    ``F - D <= 0`` has no defined log and raises ValueError naming how many."""
     c = np.asarray(radiographs.counts, dtype=np.float64)
-    f = np.asarray(radiographs.flat, dtype=np.float64)
-    d = np.asarray(radiographs.dark, dtype=np.float64)
-    if c.ndim != 3 or f.shape != c.shape[1:] or d.shape != c.shape[1:]:
-        raise ValueError(f"flat {f.shape} and dark {d.shape} must match the detector {c.shape[1:]}")
-    for name, a in (("counts", c), ("flat", f), ("dark", d)):
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{name} contains NaN or inf")
-    num = c - d
-    den = f - d
-    if np.any(den <= 0):
-        raise ValueError(f"{int(np.sum(den <= 0))} flat-field pixels are not above the dark field: "
-                         "the log (Beer-Lambert) is undefined there")
-    if np.any(num <= 0):
-        raise ValueError(f"{int(np.sum(num <= 0))} pixels have intensity <= dark field (zero or negative "
-                         "after dark subtraction): the log (Beer-Lambert) is undefined; raise i0 or the exposure")
-    return (-np.log(num / den[None])).astype(dtype)
+    if c.ndim != 3:
+        raise ValueError(f"counts must be (n_angles, rows, cols), got shape {c.shape}")
+    return line_integrals_from_counts(c, radiographs.flat, radiographs.dark, dtype=dtype)
 
 
 @dataclass(frozen=True)
