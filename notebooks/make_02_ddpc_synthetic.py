@@ -61,6 +61,10 @@ ASSEMBLY = (2, 3) if SMALL else (5, 6)    # rows x columns of grains (thesis: 30
 N_REAL = 30 if SMALL else 200             # Monte-Carlo realisations
 T_NOTEBOOK = time.perf_counter()
 
+# Sections 1-5 follow the thesis's chapter 2 with its model: the chord model of voxelised grains
+# and the lumped beam (correlate's default for scans is Joseph's model with 2 x 2 sub-rays).
+THESIS = {"method": "jacobs", "subrays": 1}
+
 print(f"grainlab {grainlab.__version__}, NumPy {np.__version__}, Python {platform.python_version()}")
 print("size:", "small (GRAINLAB_NOTEBOOK_SMALL)" if SMALL else "full")
 """),
@@ -185,7 +189,7 @@ W_INIT = [-90.0, -45.0, -22.5, -4.5, 4.5, 22.5, 45.0, 90.0]
 rows = []
 print(f"{'w_init':>7} {'w_DDPC (deg)':>14} {'|u| (vox)':>10} {'it':>4}  status         message")
 for w0 in W_INIT:
-    res = correlate(grain1, geo2, P1, q0=np.array([[0.0, 0.0, np.deg2rad(w0)]]), gray_affine=False)
+    res = correlate(grain1, geo2, P1, q0=np.array([[0.0, 0.0, np.deg2rad(w0)]]), gray_affine=False, **THESIS)
     w = np.rad2deg(res.q[0, 2])
     rows.append((w0, w, res.status[0]))
     print(f"{w0:+7.1f} {w:+14.3e} {np.hypot(*res.q[0, :2]):10.2e} {res.iterations:4d}  {res.status[0]:<14} {res.message}")
@@ -265,7 +269,7 @@ q_small[:, 2] = np.deg2rad(rng.uniform(-6.0, 6.0, n))
 P_small = grains.project(geo_a, q_small)
 print(f"{'jacobian':<18} {'max|du| (vox)':>14} {'max|dw| (deg)':>14} {'it':>4} {'time (s)':>9}  statuses / message")
 for jac in ("secant", "analytic", "finite-difference"):
-    res = correlate(grains, geo_a, P_small, jacobian=jac)
+    res = correlate(grains, geo_a, P_small, jacobian=jac, **THESIS)
     err = res.q - q_small
     sts = {s: res.status.count(s) for s in set(res.status)}
     print(f"{jac:<18} {np.abs(err[:, :2]).max():14.2e} {np.rad2deg(np.abs(err[:, 2])).max():14.2e} "
@@ -286,7 +290,7 @@ for run in range(n_runs):
     q_ = np.c_[r_.uniform(-1, 1, (n, 2)), np.deg2rad(r_.uniform(-6, 6, n))]
     p_ = grains.project(geo_a, q_)
     for scaled in (True, False):
-        res = correlate(grains, geo_a, p_, gray_affine=False, scale_rotations=scaled)
+        res = correlate(grains, geo_a, p_, gray_affine=False, scale_rotations=scaled, **THESIS)
         assert res.converged and np.abs(res.q - q_).max() < 1e-8
         its[scaled].append(res.iterations)
 print(f"mean LM iterations over {n_runs} runs: scaled {np.mean(its[True]):.1f}, unscaled {np.mean(its[False]):.1f}"
@@ -312,7 +316,7 @@ print(f"{'proj':>4} {'max rel err':>12} {'max|du| (vox)':>14} {'max|dw| (deg)':>
 table22 = []
 for n_proj in (2, 4, 6):
     geo_n = Parallel2D(1.0, n_det, 22.5 + np.arange(n_proj) * 180.0 / n_proj)
-    res = correlate(grains, geo_n, grains.project(geo_n, q_large))
+    res = correlate(grains, geo_n, grains.project(geo_n, q_large), **THESIS)
     err = res.q - q_large
     rel = np.abs(err * scale).max() / np.abs(q_large * scale).max()
     dw = np.rad2deg(np.abs(err[:, 2]))

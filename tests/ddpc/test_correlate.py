@@ -8,6 +8,11 @@ from grainlab.tomo import ConeBeam3D, Parallel2D
 from grainlab.tomo.samples import syringe_sample
 from tests.ddpc.test_grains import blob_sample
 
+# Data made by GrainSet.project's default model (the thesis's chord model, lumped beam) are a
+# zero of F only for correlate in that model; correlate's own default is Joseph's with 2 x 2
+# sub-rays (tested below on its own data).
+CHORDS = {"method": "jacobs", "subrays": 1}
+
 
 def small_motion(rng, n, ndim):
     nt = ndim
@@ -28,7 +33,7 @@ def test_3d_cone_four_projections_with_gray_levels(seed):
     geo = ConeBeam3D(45.0, 90.0, 1.0, (100, 100), [0.0, 45.0, 90.0, 135.0])
     q_true = small_motion(rng, gs.n_grains, 3)
     p = 1.3 * gs.project(geo, q_true) + 0.2
-    res = correlate(gs, geo, p, gray_affine=True)
+    res = correlate(gs, geo, p, gray_affine=True, **CHORDS)
     assert res.converged, res.message
     np.testing.assert_allclose(res.q, q_true, rtol=0, atol=1e-9)
     assert res.a == pytest.approx(1 / 1.3, abs=1e-12) and res.b == pytest.approx(-0.2 / 1.3, abs=1e-12)
@@ -48,7 +53,7 @@ def test_2d_two_projections_small_motions_and_honest_status():
         gs = GrainSet.from_labels(att, lab, voxel_size=1.0)
         geo = Parallel2D(1.0, 110, [22.5, 112.5])
         q_true = small_motion(rng, gs.n_grains, 2)
-        res = correlate(gs, geo, gs.project(geo, q_true), gray_affine=False)
+        res = correlate(gs, geo, gs.project(geo, q_true), gray_affine=False, **CHORDS)
         for i, s in enumerate(res.status):
             if s == "converged":
                 assert np.abs(res.q[i] - q_true[i]).max() < 1e-9
@@ -64,7 +69,7 @@ def test_finite_difference_jacobian_option_agrees(rng):
     p = gs.project(geo, q_true)
     # the Jacobian only changes the path; every option must reach the exact zero of F
     for jac in ("secant", "analytic", "finite-difference"):
-        res = correlate(gs, geo, p, gray_affine=False, jacobian=jac, fd_step=1e-5)
+        res = correlate(gs, geo, p, gray_affine=False, jacobian=jac, fd_step=1e-5, **CHORDS)
         assert res.converged, (jac, res.message)
         np.testing.assert_allclose(res.q, q_true, atol=1e-8)
 
@@ -76,7 +81,7 @@ def test_single_projection_is_not_observable(rng):
     gs = GrainSet.from_labels(att, lab, voxel_size=1.0)
     geo = Parallel2D(1.0, 70, [0.0])
     q_true = np.array([[0.3, -0.4, 0.02], [-0.2, 0.1, -0.03]])
-    res = correlate(gs, geo, gs.project(geo, q_true), gray_affine=False, max_iterations=20)
+    res = correlate(gs, geo, gs.project(geo, q_true), gray_affine=False, max_iterations=20, **CHORDS)
     assert res.status == ["not observable", "not observable"]
     assert np.all(np.isnan(res.covariance))
 
@@ -87,17 +92,17 @@ def test_bad_input(rng):
     geo = Parallel2D(1.0, 70, [22.5, 112.5])
     p = gs.project(geo)
     with pytest.raises(ValueError, match="does not match"):
-        correlate(gs, geo, p[:, :-1])
+        correlate(gs, geo, p[:, :-1], **CHORDS)
     with pytest.raises(ValueError, match="NaN"):
-        correlate(gs, geo, np.where(p > 0, np.nan, p))
+        correlate(gs, geo, np.where(p > 0, np.nan, p), **CHORDS)
     with pytest.raises(ValueError, match="q must have shape"):
-        correlate(gs, geo, p, q0=np.zeros((2, 6)))
+        correlate(gs, geo, p, q0=np.zeros((2, 6)), **CHORDS)
     with pytest.raises(ValueError, match="jacobian"):
-        correlate(gs, geo, p, jacobian="numeric")
+        correlate(gs, geo, p, jacobian="numeric", **CHORDS)
     with pytest.raises(ValueError, match="linear_solver"):
-        correlate(gs, geo, p, linear_solver="lu")
+        correlate(gs, geo, p, linear_solver="lu", **CHORDS)
     with pytest.raises(ValueError, match="fd_step"):
-        correlate(gs, geo, p, jacobian="finite-difference", fd_step=0.0)
+        correlate(gs, geo, p, jacobian="finite-difference", fd_step=0.0, **CHORDS)
 
 
 def test_result_round_trips_through_hdf5(tmp_path):
@@ -105,7 +110,7 @@ def test_result_round_trips_through_hdf5(tmp_path):
     att, lab = blob_sample(rng, shape=(40, 44), n=2, radius=7.0)
     gs = GrainSet.from_labels(att, lab, voxel_size=1.0)
     geo = Parallel2D(1.0, 70, [22.5, 112.5])
-    res = correlate(gs, geo, gs.project(geo, np.array([[0.2, 0.1, 0.01], [0.0, -0.3, 0.02]])))
+    res = correlate(gs, geo, gs.project(geo, np.array([[0.2, 0.1, 0.01], [0.0, -0.3, 0.02]])), **CHORDS)
     path = tmp_path / "result.h5"
     res.save(path)
     with pytest.raises(FileExistsError):
@@ -137,7 +142,7 @@ def test_3d_star_grains_near_parallel_cone_from_rest():
     geo = ConeBeam3D(4.0 * size, 8.0 * size, 2.0, (int(1.2 * size) + 6,) * 2, [0.0, 45.0, 90.0, 135.0])
     q_true = small_motion(rng, gs.n_grains, 3)
     p = gs.project(geo, q_true)
-    res = correlate(gs, geo, p, gray_affine=False)
+    res = correlate(gs, geo, p, gray_affine=False, **CHORDS)
     assert res.converged, res.message
     np.testing.assert_allclose(res.q, q_true, rtol=0, atol=1e-8)
 
@@ -152,11 +157,11 @@ def test_3d_joseph_model_near_parallel_cone_from_rest_with_the_analytic_jacobian
     geo = ConeBeam3D(4.0 * size, 8.0 * size, 2.0, (int(1.2 * size) + 6,) * 2, [0.0, 45.0, 90.0, 135.0])
     q_true = small_motion(rng, gs.n_grains, 3)
     p = gs.project(geo, q_true, method="joseph")
-    res = correlate(gs, geo, p, gray_affine=False, method="joseph", jacobian="analytic")
+    res = correlate(gs, geo, p, gray_affine=False, method="joseph", jacobian="analytic", subrays=1)
     assert res.converged, res.message
     np.testing.assert_allclose(res.q, q_true, rtol=0, atol=1e-8)
     with pytest.raises(ValueError, match="method"):
-        correlate(gs, geo, p, method="trilinear")
+        correlate(gs, geo, p, method="trilinear", subrays=1)
 
 
 def test_cg_and_direct_linear_solvers_agree(rng):
@@ -168,8 +173,8 @@ def test_cg_and_direct_linear_solvers_agree(rng):
     geo = ConeBeam3D(45.0, 90.0, 1.0, (70, 70), [0.0, 45.0, 90.0, 135.0])
     q_true = small_motion(rng, gs.n_grains, 3) * 0.5
     p = 1.1 * gs.project(geo, q_true) + 0.05
-    out = {s: correlate(gs, geo, p, linear_solver=s, cg_forcing=0.0) for s in ("cg", "direct")}
-    out["inexact"] = correlate(gs, geo, p)
+    out = {s: correlate(gs, geo, p, linear_solver=s, cg_forcing=0.0, **CHORDS) for s in ("cg", "direct")}
+    out["inexact"] = correlate(gs, geo, p, **CHORDS)
     for res in out.values():
         assert res.converged, res.message
         np.testing.assert_allclose(res.q, q_true, rtol=0, atol=1e-8)
@@ -234,7 +239,7 @@ def test_3d_pack_with_noise_matches_fisher_prediction():
     for _ in range(2):
         noisy = gaussian_noise(clean, sigma, rng)
         res = correlate(gs, geo, noisy, gray_affine=False, sigma=sigma, method="joseph", jacobian="analytic",
-                        covariance="exact")
+                        covariance="exact", subrays=1)
         assert res.converged, res.message
         z.append((res.q - q_true) / np.sqrt(np.einsum("nii->ni", res.covariance)))
         block = sigma ** 2 * np.linalg.inv(fisher(gs, geo, res.q, method="joseph"))   # (3.10b), (3.13)
@@ -251,7 +256,7 @@ def test_inputs_round_trip_and_rerun_reproduces(tmp_path, rng):
     gs = GrainSet.from_labels(att, lab, voxel_size=0.5, origin=(1.0, 2.0, 3.0))
     geo = ConeBeam3D(25.0, 50.0, 0.6, (60, 60), [0.0, 45.0, 90.0, 135.0])
     p = 1.1 * gs.project(geo, 0.5 * small_motion(rng, gs.n_grains, 3)) + 0.05
-    res = correlate(gs, geo, p)
+    res = correlate(gs, geo, p, **CHORDS)
     path = tmp_path / "run.h5"
     res.save(path, grains=gs, geometry=geo, projections=p)
     with pytest.raises(ValueError, match="all three"):
@@ -261,7 +266,7 @@ def test_inputs_round_trip_and_rerun_reproduces(tmp_path, rng):
     assert type(back_geo) is type(geo) and back_geo.detector_shape == geo.detector_shape
     for name in ("source", "det_center", "det_u", "det_v"):
         np.testing.assert_array_equal(getattr(back_geo.vectors(), name), getattr(geo.vectors(), name))
-    again = correlate(inputs["grains"], inputs["geometry"], inputs["projections"])
+    again = correlate(inputs["grains"], inputs["geometry"], inputs["projections"], **CHORDS)
     np.testing.assert_array_equal(again.q, res.q)
     assert again.cost == res.cost
     res.save(tmp_path / "bare.h5")
@@ -282,7 +287,7 @@ def test_result_independent_of_thread_count(rng, threads):
     out = []
     for n in (1, 2, 3):
         grainlab.set_num_threads(n)
-        out.append(correlate(gs, geo, p, subrays=2))
+        out.append(correlate(gs, geo, p, method="jacobs", subrays=2))
     for other in out[1:]:
         np.testing.assert_array_equal(other.q, out[0].q)
         assert other.cost == out[0].cost and other.iterations == out[0].iterations
@@ -301,12 +306,12 @@ def test_fixed_unknowns_stay_and_the_rest_converge():
     q0[:, :3] = 0.0
     fixed = np.zeros_like(q0, dtype=bool)
     fixed[:, 3:] = True
-    res = correlate(gs, geo, p, q0=q0, gray_affine=False, fixed=fixed)
+    res = correlate(gs, geo, p, q0=q0, gray_affine=False, fixed=fixed, **CHORDS)
     assert res.converged, res.message
     np.testing.assert_array_equal(res.q[:, 3:], q_true[:, 3:])
     np.testing.assert_allclose(res.q[:, :3], q_true[:, :3], rtol=0, atol=1e-9)
     with pytest.raises(ValueError, match="fixed must be a boolean array"):
-        correlate(gs, geo, p, fixed=np.zeros((2, 6), dtype=bool))
+        correlate(gs, geo, p, fixed=np.zeros((2, 6), dtype=bool), **CHORDS)
 
 
 def test_exact_covariance_blocks_are_those_of_the_dense_inverse(rng):
@@ -321,7 +326,7 @@ def test_exact_covariance_blocks_are_those_of_the_dense_inverse(rng):
     fixed = np.zeros((gs.n_grains, 6), dtype=bool)
     fixed[1, 4] = True
     sigma = 0.01
-    kw = dict(method="joseph", jacobian="analytic", sigma=sigma, fixed=fixed)
+    kw = dict(method="joseph", jacobian="analytic", sigma=sigma, fixed=fixed, subrays=1)
     exact = correlate(gs, geo, p, covariance="exact", **kw)
     block = correlate(gs, geo, p, **kw)
     np.testing.assert_array_equal(exact.q, block.q)
@@ -340,4 +345,62 @@ def test_exact_covariance_blocks_are_those_of_the_dense_inverse(rng):
             assert np.linalg.eigvalsh(exact.covariance[i] - block.covariance[i]).min() > -1e-10 * np.abs(
                 exact.covariance[i]).max()
     with pytest.raises(ValueError, match="covariance"):
-        correlate(gs, geo, p, covariance="full")
+        correlate(gs, geo, p, covariance="full", **CHORDS)
+
+
+def test_default_model_is_joseph_with_two_subrays_and_the_analytic_jacobian():
+    """correlate's defaults -- Joseph's model, 2 x 2 integrated sub-rays, its analytic Jacobian --
+    on data made by that model: the exact motion is a zero of F, reached to round-off."""
+    rng = np.random.default_rng(2)
+    vol, lab = syringe_sample(n_grains=4, size=40, seed=2)
+    gs = GrainSet.from_labels(vol.data.astype(np.float64), lab, voxel_size=1.0)
+    geo = ConeBeam3D(45.0, 90.0, 1.0, (100, 100), [0.0, 45.0, 90.0, 135.0])
+    q_true = small_motion(rng, gs.n_grains, 3) * 0.5
+    p = 1.1 * gs.project(geo, q_true, method="joseph", subrays=2) + 0.03
+    res = correlate(gs, geo, p)
+    assert res.converged, res.message
+    np.testing.assert_allclose(res.q, q_true, rtol=0, atol=1e-8)
+    assert res.status == ["converged"] * gs.n_grains          # ellipsoids: every rotation visible
+
+
+def test_bead_pack_gets_translation_only_solves_on_independent_data():
+    """Homogeneous spheres show no rotation: rendered here from their closed-form chords (4 x 4
+    sub-rays, not grainlab's projector), moved by up to 1 voxel and turned by up to 3 degrees,
+    with two ellipsoids among them.  The spheres' rotation visibility is below the default
+    tolerance, so they are solved for translation only -- status "translation only", finite
+    translation covariance, NaN rotation rows -- while the ellipsoids get all six dofs.  The
+    reference is the true bodies' partial-volume voxelisation (4^3 points per voxel), so the
+    model is not the data's: translations are right to the model error (measured <= 0.035
+    voxel; bound 0.1 voxel, the issue's accuracy), not to round-off."""
+    from scipy.spatial.transform import Rotation
+
+    from grainlab.ddpc.experiment import refer_to_centres
+    from tests.independent import Ellipsoid, line_integrals, voxelise
+
+    rng = np.random.default_rng(4)
+    centres = [(-9, -7, -6), (8, -6, 7), (-7, 8, 8), (9, 7, -8), (0, 0, 0), (-2, 9, -9)]
+    bodies = [Ellipsoid(np.array(c, float), np.full(3, r), mu=0.1) for c, r in zip(centres, (5.0, 6.0, 4.5, 5.5))]
+    bodies += [Ellipsoid(np.array(centres[4], float), np.array([6.5, 5.0, 4.0]),
+                         Rotation.from_rotvec([0.3, -0.8, 0.5]).as_matrix(), mu=0.08),
+               Ellipsoid(np.array(centres[5], float), np.array([5.5, 4.5, 3.5]),
+                         Rotation.from_rotvec([-0.6, 0.2, 0.9]).as_matrix(), mu=0.12)]
+    shape = (40, 40, 40)
+    origin = -(np.array(shape[::-1]) - 1) / 2
+    mu, lab = voxelise(bodies, shape, 1.0, origin)
+    gs = GrainSet.from_labels(mu, lab, 1.0, origin)
+    spheres = np.arange(6) < 4
+    assert np.all(gs.rotation_visibility()[spheres] < 0.015) and np.all(gs.rotation_visibility()[~spheres] > 0.05)
+    q = np.c_[rng.uniform(-1, 1, (6, 3)), np.deg2rad(rng.uniform(-3, 3, (6, 3)))]
+    moved = [b.moved(q[i, :3], q[i, 3:]) for i, b in enumerate(bodies)]
+    geo = ConeBeam3D(200.0, 400.0, 1.6, (60, 60), [0.0, 45.0, 90.0, 135.0])
+    res = correlate(gs, geo, line_integrals(moved, geo, subrays=4))
+    assert res.converged, res.message
+    assert res.status == ["translation only"] * 4 + ["converged"] * 2
+    truth = refer_to_centres(q, np.array([b.centre for b in bodies]), gs.centres)
+    assert np.abs(res.q[:, :3] - truth[:, :3]).max() < 0.1
+    np.testing.assert_array_equal(res.q[spheres, 3:], 0.0)                    # held at q0
+    assert np.all(np.isfinite(res.covariance[:, :3, :3]))
+    assert np.all(np.isnan(res.covariance[spheres, 3:, :])) and np.all(np.isnan(res.covariance[spheres, :, 3:]))
+    assert np.all(np.isfinite(res.covariance[~spheres]))
+    every = correlate(gs, geo, line_integrals(moved, geo, subrays=4), symmetry_tolerance=None, max_iterations=30)
+    assert "translation only" not in every.status

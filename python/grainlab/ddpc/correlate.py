@@ -40,12 +40,14 @@ __all__ = ["COVARIANCES", "JACOBIANS", "STATUS", "CorrelationResult", "correlate
 _LAMBDA_MAX = 1e16
 #: Jacobian options of :func:`correlate`.
 JACOBIANS = ("secant", "analytic", "finite-difference")
-#: Per-grain outcomes.
-STATUS = ("converged", "not converged", "not observable", "left its footprint")
+#: Per-grain outcomes.  "translation only": the grain's reference is (near-)rotationally
+#: symmetric (:meth:`GrainSet.rotation_visibility` below ``symmetry_tolerance``, e.g. a bead of
+#: a homogeneous sphere), so only its translation was solved for, with its covariance.
+STATUS = ("converged", "translation only", "not converged", "not observable", "left its footprint")
 # Stopping reasons that mean a stationary point was reached; F = 0 to round-off (exact data)
 # ends with "no decrease possible" and is also converged.
 _CONVERGED = ("step below tolerance", "relative decrease of F below tolerance", "cost at round-off level",
-              "at the noise floor")
+              "at the noise floor", "stationary at the model's kinks")
 
 
 @dataclass
@@ -81,7 +83,8 @@ class CorrelationResult:
 
     @property
     def converged(self) -> bool:
-        return all(s == "converged" for s in self.status)
+        """Every grain converged (translation-only grains count: their solve converged)."""
+        return all(s in ("converged", "translation only") for s in self.status)
 
     def save(self, path, overwrite: bool = False, grains=None, geometry=None, projections=None) -> None:
         """Write the result to HDF5 (refuses to replace an existing file unless overwrite).
@@ -158,24 +161,42 @@ def _below_noise(ne: NormalEquations, active, last_step, scale, sigma: float) ->
     return bool(np.all(last_step.ravel() < 0.01 * std))
 
 
-def _stall_or_floor(ne: NormalEquations, active, sigma: float | None, cg_tolerance: float) -> str:
+#: The undamped step below which a heavily damped stall of Joseph's model counts as stationary,
+#: in voxels (rotations as w d, Fig. 2.12).
+_STATIONARY_VOXELS = 1e-3
+
+
+def _stall_or_floor(ne: NormalEquations, active, sigma: float | None, cg_tolerance: float,
+                    stationary_length: float | None = None) -> str:
     """Heavily damped, tiny steps: stationary up to kinks, or stuck?
 
     With noisy data F is piecewise smooth down to the noise floor, and near its minimum the
-    kinks of Fig. 2.13 keep the damping high.  When the noise level sigma is known, the
-    undamped Gauss-Newton step is compared with the statistical uncertainty of each unknown,
-    sigma sqrt(diag M_i^-1) from the per-grain blocks (3.13): if what is left to move is below
-    10 % of it -- adding at most 1 % to the error variance -- the remaining error is noise, not
-    the solver ("at the noise floor").  Without a known sigma a stall stays "not converged":
-    sigma estimated from F would also excuse a secondary minimum.
+    kinks of Fig. 2.13 keep the damping high.  The undamped Gauss-Newton step says how far the
+    minimum of the local model still is:
+
+    * When the noise level sigma is known, that step is compared with the statistical
+      uncertainty of each unknown, sigma sqrt(diag M_i^-1) from the per-grain blocks (3.13): if
+      what is left to move is below 10 % of it -- adding at most 1 % to the error variance --
+      the remaining error is noise, not the solver ("at the noise floor").
+    * ``stationary_length`` (Joseph's model): its projection is continuous in q, and its kinks
+      -- where a ray's sample points cross a plane of voxel centres -- are dense but tiny, so
+      on data it cannot fit exactly (a real scan; F_min > 0) the damping climbs where the
+      minimum is already reached.  An undamped step below that length for every unknown
+      (1e-3 voxel, rotations as w d: a tenth of the best accuracy D-DPC reaches on noisy data,
+      0.004 voxel in the sec. 2.8 experiment) is a stationary point ("stationary at the model's kinks").
+      The chord model's kinks are a staircase one voxel wide, whose flats hold secondary
+      minima; there a stall without a known sigma stays "not converged" (sigma estimated from
+      F would also excuse a secondary minimum).
     """
     stalled = "stalled: steps small only because of heavy damping"
-    if sigma is None:
+    if sigma is None and stationary_length is None:
         return stalled
     step = ne.solve(1e-12, active, tolerance=cg_tolerance)
-    if np.any(np.abs(step[:ne.n_q]) > 0.1 * ne.standard_deviations(sigma, active)):
-        return stalled
-    return "at the noise floor"
+    if sigma is not None and not np.any(np.abs(step[:ne.n_q]) > 0.1 * ne.standard_deviations(sigma, active)):
+        return "at the noise floor"
+    if stationary_length is not None and not np.any(np.abs(step[:ne.n_q]) > stationary_length):
+        return "stationary at the model's kinks"
+    return stalled
 
 
 #: Covariance options of :func:`correlate`.
@@ -223,13 +244,17 @@ def _exact_covariance_blocks(ne: NormalEquations, grains_seen, sigma: float, fix
     return out
 
 
+#: Default ``symmetry_tolerance`` of :func:`correlate` (see :meth:`GrainSet.rotation_visibility`).
+SYMMETRY_TOLERANCE = 0.015
+
+
 def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_affine: bool = True,
-              jacobian: str = "secant", max_iterations: int = 100, step_tolerance: float = 1e-9,
+              jacobian: str | None = None, max_iterations: int = 100, step_tolerance: float = 1e-9,
               rotation_tolerance_deg: float = 1e-7, cost_tolerance: float = 1e-15, sigma: float | None = None,
-              fd_step: float = 1e-4, subrays: int = 1, linear_solver: str = "cg", cg_tolerance: float = 1e-10,
+              fd_step: float = 1e-4, subrays: int = 2, linear_solver: str = "cg", cg_tolerance: float = 1e-10,
               cg_forcing: float = 0.01,
-              scale_rotations: bool = True, fixed=None, method: str = "jacobs", covariance: str = "block-diagonal",
-              progress: bool = False) -> CorrelationResult:
+              scale_rotations: bool = True, fixed=None, method: str = "joseph", covariance: str = "block-diagonal",
+              symmetry_tolerance: float | None = SYMMETRY_TOLERANCE, progress: bool = False) -> CorrelationResult:
     """Measure the rigid motion of every grain from projections of the deformed state.
 
     Parameters
@@ -239,9 +264,11 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     projections : measured projections P, shape ``geometry.projection_shape``.
     q0 : initial motions (default 0), shape (n_grains, 6) or (n_grains, 3).
     gray_affine : also fit a, b of (2.42) (a0 = 1, b0 = 0).
-    jacobian : how dP/dq is computed (all in C++, :meth:`GrainSet.block_jacobian`):
+    jacobian : how dP/dq is computed (all in C++, :meth:`GrainSet.block_jacobian`); default
+        ``"analytic"`` for Joseph's model (bounded derivative) and ``"secant"`` for the chord
+        models:
 
-        * ``"secant"`` (default): pixel-level central differences whose step follows the
+        * ``"secant"``: pixel-level central differences whose step follows the
           solver -- one voxel at first, then twice each grain's last move, and the analytic
           derivative once that is below 1e-4 voxel.  The chord model's analytic derivative has
           spikes ~1 / d'_c on rays nearly parallel to voxel faces (views at 0 and 90 degrees,
@@ -254,7 +281,10 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         rotation step below ``rotation_tolerance_deg`` degrees, or when F decreased by less
         than ``cost_tolerance`` relative.
     sigma : noise standard deviation for the covariance; estimated from the residual if None.
-    subrays : the projection model's beam: 1 = lumped, n = n x n integrated sub-rays (3.42).
+    subrays : the projection model's beam: 1 = lumped, n = n x n integrated sub-rays (3.42);
+        default 2.  A lumped beam samples each pixel at one point, so moving a voxelised grain
+        by a fraction of a voxel changes how its edges are sampled, which D-DPC explains with
+        rotations; reconstruct the reference with the same beam (``sart``'s default).
     linear_solver : ``"cg"`` (matrix-free block-preconditioned CG, the default) or ``"direct"``
         (assembled sparse N, SuperLU), see :mod:`grainlab.ddpc.normal_equations`.
     cg_tolerance : relative residual at which CG stops near the solution; further out it stops
@@ -267,17 +297,25 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     fixed : boolean mask (n_grains, n_dofs) of unknowns held at their q0 value -- e.g. the
         rotations in a first translation-only pass from a poor start, or the rotation of an
         axisymmetric container about its axis, which the projections cannot see.
-    method : the projection model of the grains (:meth:`GrainSet.project`): ``"jacobs"`` (the
-        thesis's chord model, default) or ``"joseph"``, the interpolated voxel image.  The chord
-        model's projection of a grain moving along a direction the rays barely cross voxel faces
-        in (the rotation axis of a near-parallel beam) is a staircase of sub-voxel steps, which
-        caps the accuracy there (sec. 3.3); Joseph's is continuous with a bounded derivative,
-        so its analytic Jacobian serves from the start.
+    method : the projection model of the grains (:meth:`GrainSet.project`): ``"joseph"``
+        (default), the interpolated voxel image, or ``"jacobs"``, the thesis's chord model.  The
+        chord model's projection of a grain moving along a direction the rays barely cross voxel
+        faces in (the rotation axis of a near-parallel beam, as in every laboratory cone beam)
+        is a staircase of sub-voxel steps: it stalls or misreads sub-voxel motions there
+        (sec. 3.3) and its Fisher block can be singular at the truth; Joseph's projection is
+        continuous in the motion with a bounded derivative, so its analytic Jacobian serves
+        from the start.  Use the same model in ``sart`` (its default too).
     covariance : ``"block-diagonal"`` (default): sigma^2 M_i^-1 with M_i = J_i^T J_i, the
         thesis's approximation (3.13), cheap at any size; ``"exact"``: the diagonal blocks of
         sigma^2 (A^T A)^-1 (3.10b) over all observable grains and the gray levels, which also
         count the information grains share along common rays (in a dense pack the
         block-diagonal one understates the spread; up to 2 000 grains, a dense inverse).
+    symmetry_tolerance : grains whose reference image is (nearly) rotationally symmetric --
+        :meth:`GrainSet.rotation_visibility` below this, e.g. the homogeneous spheres of a bead
+        pack, whose radiographs do not change when they turn -- get a translation-only solve:
+        their rotations are held at q0 and they end with status ``"translation only"``, their
+        covariance holding the translation block (NaN in the rotation rows).  None solves every
+        grain for all its dofs.
     progress : show a tqdm bar of the iterations.
     """
     t_start = time.perf_counter()
@@ -285,9 +323,11 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         raise TypeError(f"grains must be a GrainSet, got {type(grains).__name__}")
     vg = vector_geometry(geometry, grains.ndim)
     p_meas = check_projection_data("projections", projections, vg)
+    method = check_method(method, grains.ndim, grains.voxel_size)
+    if jacobian is None:
+        jacobian = "analytic" if method == "joseph" else "secant"
     if jacobian not in JACOBIANS:
         raise ValueError(f"jacobian must be one of {JACOBIANS}, got {jacobian!r}")
-    method = check_method(method, grains.ndim, grains.voxel_size)
     if not (np.isfinite(cg_forcing) and 0.0 <= cg_forcing < 1.0):
         raise ValueError(f"cg_forcing must be in [0, 1), got {cg_forcing!r}")
     if linear_solver not in LINEAR_SOLVERS:
@@ -299,11 +339,20 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
                          f"unknowns (limit {_EXACT_COVARIANCE_MAX_UNKNOWNS}); use 'block-diagonal'")
     q = grains._motion(q0).copy()
     nd = grains.n_dofs
+    nt = grains.ndim
     if fixed is not None:
         fixed = np.asarray(fixed)
         if fixed.shape != q.shape or fixed.dtype != bool:
             raise ValueError(f"fixed must be a boolean array of shape {q.shape}, got {fixed.dtype} {fixed.shape}")
-    nt = grains.ndim
+    if symmetry_tolerance is not None:
+        if not (np.isfinite(symmetry_tolerance) and symmetry_tolerance >= 0):
+            raise ValueError(f"symmetry_tolerance must be a non-negative number or None, got {symmetry_tolerance!r}")
+        translation_only = grains.rotation_visibility() < symmetry_tolerance
+    else:
+        translation_only = np.zeros(grains.n_grains, dtype=bool)
+    if translation_only.any():
+        fixed = np.zeros(q.shape, dtype=bool) if fixed is None else fixed.copy()
+        fixed[translation_only, nt:] = True
     n_q = q.size
     y = p_meas.ravel().astype(np.float64)
     scale = _scales(grains) if scale_rotations else np.ones(n_q)
@@ -314,6 +363,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         return grains.project(geometry, qq, method=method, subrays=subrays).ravel().astype(np.float64) - (aa * y + bb)
 
     h_vox = float(np.max(grains.voxel_size))
+    stationary = _STATIONARY_VOXELS * h_vox if method == "joseph" else None
     adaptive = jacobian == "secant"
     if not (np.isfinite(fd_step) and fd_step > 0):
         raise ValueError(f"fd_step must be a positive length, got {fd_step!r}")
@@ -467,10 +517,10 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
             message = "at the noise floor"
             break
         if small_u and small_w:
-            message = _stall_or_floor(ne, active, sigma, cg_tolerance) if damped else "step below tolerance"
+            message = _stall_or_floor(ne, active, sigma, cg_tolerance, stationary) if damped else "step below tolerance"
             break
         if decrease <= cost_tolerance * max(cost[-2], 1e-300):
-            message = (_stall_or_floor(ne, active, sigma, cg_tolerance) if damped
+            message = (_stall_or_floor(ne, active, sigma, cg_tolerance, stationary) if damped
                        else "relative decrease of F below tolerance")
             break
     if bar is not None:
@@ -496,19 +546,27 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     in_view = np.any((fp[..., 1] > fp[..., 0]) & (fp[..., 3] > fp[..., 2]), axis=1)
     s_all = _scales(grains).reshape(-1, nd)
     for i in range(grains.n_grains):
-        m = fisher[i]
-        ms = m * np.outer(s_all[i], s_all[i])
+        # a translation-only grain's information is its translation block; its rotations were
+        # not solved for and have no variance (NaN)
+        dofs = np.arange(nt) if translation_only[i] else np.arange(nd)
+        m = fisher[i][np.ix_(dofs, dofs)]
+        ms = m * np.outer(s_all[i][dofs], s_all[i][dofs])
         ev = np.linalg.eigvalsh(ms) if np.all(np.isfinite(ms)) else np.array([0.0])
         if not in_view[i]:
             status.append("left its footprint")
         elif ev.max() <= 0 or ev.min() <= 1e-10 * ev.max():
             status.append("not observable")
         else:
-            cov[i] = sig ** 2 * np.linalg.inv(m)
-            status.append("converged" if message in _CONVERGED else "not converged")
+            cov[i][np.ix_(dofs, dofs)] = sig ** 2 * np.linalg.inv(m)
+            if message not in _CONVERGED:
+                status.append("not converged")
+            else:
+                status.append("translation only" if translation_only[i] else "converged")
     if covariance == "exact":
-        seen = [i for i, st in enumerate(status) if st in ("converged", "not converged")]
+        seen = [i for i, st in enumerate(status) if st in ("converged", "translation only", "not converged")]
         cov[seen] = _exact_covariance_blocks(NormalEquations(jq, _scales(grains), gray, r), seen, sig, fixed)
+        cov[np.ix_(np.flatnonzero(translation_only), np.arange(nt, nd), np.arange(nd))] = np.nan
+        cov[np.ix_(np.flatnonzero(translation_only), np.arange(nd), np.arange(nt, nd))] = np.nan
     return CorrelationResult(q=q, a=a, b=b, status=status, iterations=it, cost=cost, covariance=cov, sigma=sig,
                              fisher=fisher, message=message, seconds=time.perf_counter() - t_start,
                              timing=timing, damping=damping)

@@ -48,6 +48,7 @@ class GrainSet:
         self.labels = np.asarray(labels)
         self.grid_shape = None if grid_shape is None else tuple(int(s) for s in grid_shape)
         self.grid_origin = None if grid_origin is None else np.asarray(grid_origin, dtype=np.float64)
+        self._visibility: dict = {}         # rotation_visibility per smoothing (the voxels never change)
 
     # -- construction --------------------------------------------------------------------
     @classmethod
@@ -192,6 +193,58 @@ class GrainSet:
             sl = tuple(slice(s, s + n) for s, n in zip(start, self._shapes_zyx[i]))
             out[sl] += self.sub_volume(i).data
         return Volume(out, self.voxel_size, self.grid_origin)
+
+    def rotation_visibility(self, smoothing: float = 1.5) -> np.ndarray:
+        """How much each grain's image changes when it turns, against when it moves: (n,).
+
+        For grain i with attenuation f and centre x0, a translation t changes f by
+        -t . grad f and a rotation w by -w . ((x - x0) x grad f) (in 2D the scalar cross
+        product).  With rotations scaled by the grain size d as the solver scales them
+        (Fig. 2.12), T = sum grad f grad f^T and R = sum (r x grad f)(r x grad f)^T / d^2 with
+        the cross term C give the rotation information left once translations are accounted
+        for, the Schur complement S = R - C^T T^-1 C; the visibility is
+        sqrt(lambda_max(S) / lambda_min(T)): the translation, as a fraction of d, that changes
+        the image as much as the most visible rotation of one radian.  It is 0 for a grain whose
+        attenuation is symmetric under every rotation about its centre (a homogeneous sphere:
+        grad f is radial) and of the order of the relative difference of its axes for an
+        ellipsoid.  The gradients are taken on the grain smoothed by a Gaussian of
+        ``smoothing`` voxels, which takes the one-voxel staircase of its voxelised edge out of
+        the gradient's direction.  Measured on partial-volume grains of radius 3-9 voxels
+        (random sub-voxel centres and orientations): homogeneous spheres 0.014 (radius 3) down
+        to 0.0066 (radius 9), spheroids with axes 2-4 % apart 0.016-0.018, a sphere with a
+        linear attenuation gradient of 30 % across it 0.012-0.016, ellipsoids with axes 10-20 %
+        apart 0.046-0.079.  A model error equivalent to a translation of delta voxels then turns
+        into rotation errors of about delta / (visibility d) radians: below ~0.015 a rotation
+        cannot be measured to a few degrees whatever the noise.
+        """
+        if not (np.isfinite(smoothing) and smoothing >= 0):
+            raise ValueError(f"smoothing must be a non-negative number of voxels, got {smoothing!r}")
+        if float(smoothing) in self._visibility:
+            return self._visibility[float(smoothing)].copy()
+        d = self.ndim
+        out = np.empty(self.n_grains)
+        pad = int(np.ceil(3 * smoothing)) + 1
+        for i in range(self.n_grains):
+            a, b = self._offsets[i], self._offsets[i + 1]
+            f = np.pad(self._data[a:b].reshape(self._shapes_zyx[i]).astype(np.float64), pad)
+            if smoothing > 0:
+                f = ndimage.gaussian_filter(f, smoothing)
+            h = self.voxel_size[::-1]                                   # array axes (z, [y,] x)
+            grad = np.stack(np.gradient(f, *h)[::-1], axis=-1).reshape(-1, d)      # (x, [y,] z)
+            pos = np.stack(np.indices(f.shape)[::-1], axis=-1).reshape(-1, d) * self.voxel_size
+            w = f.ravel()
+            r = pos - (pos * w[:, None]).sum(axis=0) / w.sum()
+            size = float(np.max(np.array(f.shape[::-1]) - 2 * pad) * np.max(self.voxel_size))
+            if d == 3:
+                turn = np.cross(r, grad) / size
+            else:
+                turn = (r[:, 0] * grad[:, 1] - r[:, 1] * grad[:, 0])[:, None] / size
+            t_info = grad.T @ grad
+            cross = grad.T @ turn
+            schur = turn.T @ turn - cross.T @ np.linalg.solve(t_info, cross)
+            out[i] = np.sqrt(max(float(np.linalg.eigvalsh(schur).max()), 0.0) / float(np.linalg.eigvalsh(t_info).min()))
+        self._visibility[float(smoothing)] = out
+        return out.copy()
 
     # -- motion --------------------------------------------------------------------------
     def _motion(self, q) -> np.ndarray:
