@@ -21,4 +21,5 @@ def write_grains_vtu(path, positions, radii, **point_data) -> None:
         data[name] = value
     if data["radius"].shape != (n,):
         raise ValueError("radii must have one value per grain")
-    meshio.write(path, meshio.Mesh(positions, [("vertex", np.arange(n).reshape(-1, 1))], point_data=data))
+    meshio.write(path, meshio.Mesh(positions, [("vertex", np.arange(n).reshape(-1, 1))], point_data=data),
+                 file_format="vtu")
