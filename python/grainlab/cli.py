@@ -130,8 +130,10 @@ def _ddpc_demo(args) -> int:
     # motion along the axis is seen only by rays crossing horizontal voxel faces (sec. 3.3).
     n = args.size
     geometry = ConeBeam3D(1.1 * n, 2.2 * n, 1.0, (int(2.5 * n), int(2.5 * n)), [0.0, 45.0, 90.0, 135.0])
-    measured = 1.05 * grains.project(geometry, q_true) + 0.02      # gain and offset drift (2.42)
-    result = correlate(grains, geometry, measured, gray_affine=True)
+    # data made by correlate's own default model (Joseph, 2 x 2 sub-rays), so every rotation is
+    # measurable to round-off: no axis is held (symmetry_tolerance=None)
+    measured = 1.05 * grains.project(geometry, q_true, method="joseph", subrays=2) + 0.02   # gain/offset drift (2.42)
+    result = correlate(grains, geometry, measured, gray_affine=True, symmetry_tolerance=None)
     os.makedirs(out, exist_ok=True)
     result.save(h5_path, overwrite=args.overwrite, grains=grains, geometry=geometry, projections=measured)
     plot_motions(q_true, result.q, path=png_path)

@@ -10,8 +10,10 @@ from tests.ddpc.test_grains import blob_sample
 
 # Data made by GrainSet.project's default model (the thesis's chord model, lumped beam) are a
 # zero of F only for correlate in that model; correlate's own default is Joseph's with 2 x 2
-# sub-rays (tested below on its own data).
-CHORDS = {"method": "jacobs", "subrays": 1}
+# sub-rays (tested below on its own data).  On model data every rotation is measurable to
+# round-off, however weakly a grain shows it: no axis is held (symmetry_tolerance=None), which
+# for scans holds the axes a model error would turn (tested on independent data below).
+CHORDS = {"method": "jacobs", "subrays": 1, "symmetry_tolerance": None}
 
 
 def small_motion(rng, n, ndim):
@@ -157,7 +159,8 @@ def test_3d_joseph_model_near_parallel_cone_from_rest_with_the_analytic_jacobian
     geo = ConeBeam3D(4.0 * size, 8.0 * size, 2.0, (int(1.2 * size) + 6,) * 2, [0.0, 45.0, 90.0, 135.0])
     q_true = small_motion(rng, gs.n_grains, 3)
     p = gs.project(geo, q_true, method="joseph")
-    res = correlate(gs, geo, p, gray_affine=False, method="joseph", jacobian="analytic", subrays=1)
+    res = correlate(gs, geo, p, gray_affine=False, method="joseph", jacobian="analytic", subrays=1,
+                    symmetry_tolerance=None)
     assert res.converged, res.message
     np.testing.assert_allclose(res.q, q_true, rtol=0, atol=1e-8)
     with pytest.raises(ValueError, match="method"):
@@ -239,7 +242,7 @@ def test_3d_pack_with_noise_matches_fisher_prediction():
     for _ in range(2):
         noisy = gaussian_noise(clean, sigma, rng)
         res = correlate(gs, geo, noisy, gray_affine=False, sigma=sigma, method="joseph", jacobian="analytic",
-                        covariance="exact", subrays=1)
+                        covariance="exact", subrays=1, symmetry_tolerance=None)
         assert res.converged, res.message
         z.append((res.q - q_true) / np.sqrt(np.einsum("nii->ni", res.covariance)))
         block = sigma ** 2 * np.linalg.inv(fisher(gs, geo, res.q, method="joseph"))   # (3.10b), (3.13)
@@ -326,7 +329,7 @@ def test_exact_covariance_blocks_are_those_of_the_dense_inverse(rng):
     fixed = np.zeros((gs.n_grains, 6), dtype=bool)
     fixed[1, 4] = True
     sigma = 0.01
-    kw = dict(method="joseph", jacobian="analytic", sigma=sigma, fixed=fixed, subrays=1)
+    kw = dict(method="joseph", jacobian="analytic", sigma=sigma, fixed=fixed, subrays=1, symmetry_tolerance=None)
     exact = correlate(gs, geo, p, covariance="exact", **kw)
     block = correlate(gs, geo, p, **kw)
     np.testing.assert_array_equal(exact.q, block.q)
@@ -357,10 +360,10 @@ def test_default_model_is_joseph_with_two_subrays_and_the_analytic_jacobian():
     geo = ConeBeam3D(45.0, 90.0, 1.0, (100, 100), [0.0, 45.0, 90.0, 135.0])
     q_true = small_motion(rng, gs.n_grains, 3) * 0.5
     p = 1.1 * gs.project(geo, q_true, method="joseph", subrays=2) + 0.03
-    res = correlate(gs, geo, p)
+    res = correlate(gs, geo, p, symmetry_tolerance=None)
     assert res.converged, res.message
     np.testing.assert_allclose(res.q, q_true, rtol=0, atol=1e-8)
-    assert res.status == ["converged"] * gs.n_grains          # ellipsoids: every rotation visible
+    assert res.status == ["converged"] * gs.n_grains
 
 
 def test_bead_pack_gets_translation_only_solves_on_independent_data():
@@ -389,7 +392,7 @@ def test_bead_pack_gets_translation_only_solves_on_independent_data():
     mu, lab = voxelise(bodies, shape, 1.0, origin)
     gs = GrainSet.from_labels(mu, lab, 1.0, origin)
     spheres = np.arange(6) < 4
-    assert np.all(gs.rotation_visibility()[spheres] < 0.015) and np.all(gs.rotation_visibility()[~spheres] > 0.05)
+    assert np.all(gs.rotation_visibility()[spheres] < 0.015) and np.all(gs.rotation_visibility()[~spheres] > 0.1)
     q = np.c_[rng.uniform(-1, 1, (6, 3)), np.deg2rad(rng.uniform(-3, 3, (6, 3)))]
     moved = [b.moved(q[i, :3], q[i, 3:]) for i, b in enumerate(bodies)]
     geo = ConeBeam3D(200.0, 400.0, 1.6, (60, 60), [0.0, 45.0, 90.0, 135.0])

@@ -41,8 +41,9 @@ _LAMBDA_MAX = 1e16
 #: Jacobian options of :func:`correlate`.
 JACOBIANS = ("secant", "analytic", "finite-difference")
 #: Per-grain outcomes.  "translation only": the grain's reference is (near-)rotationally
-#: symmetric (:meth:`GrainSet.rotation_visibility` below ``symmetry_tolerance``, e.g. a bead of
-#: a homogeneous sphere), so only its translation was solved for, with its covariance.
+#: symmetric (every visibility of :meth:`GrainSet.rotation_axes` below ``symmetry_tolerance``,
+#: e.g. a bead of a homogeneous sphere), so only its translation was solved for, with its
+#: covariance.
 STATUS = ("converged", "translation only", "not converged", "not observable", "left its footprint")
 # Stopping reasons that mean a stationary point was reached; F = 0 to round-off (exact data)
 # ends with "no decrease possible" and is also converged.
@@ -62,7 +63,12 @@ class CorrelationResult:
     timing : seconds spent in the projections, Jacobians and linear solves.
     covariance : (n_grains, d, d) predicted covariance of each grain's motion, sigma^2 M_i^-1
         (3.10b) with the block-diagonal M_i of (3.13), or the exact diagonal blocks of
-        sigma^2 (A^T A)^-1 (``covariance="exact"``); NaN blocks for grains that are not observable.
+        sigma^2 (A^T A)^-1 (``covariance="exact"``); NaN blocks for grains that are not observable,
+        NaN rotation rows for translation-only grains.
+    unseen_axes : per grain, the unit rotation axes (k, 3) about which it is (nearly) symmetric
+        and was not turned (k = 1 for a spheroid's symmetry axis; empty for a generic grain
+        and for a translation-only one, whose every axis is unseen): its rotation and the
+        rotation block of its covariance are those of the other axes only.
     sigma : the noise level used for the covariance (given, or estimated as
         sqrt(F / (n_pixels - n_unknowns))).
     """
@@ -80,6 +86,7 @@ class CorrelationResult:
     seconds: float = 0.0
     timing: dict = field(default_factory=dict)
     damping: list = field(default_factory=list)
+    unseen_axes: list = field(default_factory=list)
 
     @property
     def converged(self) -> bool:
@@ -106,6 +113,7 @@ class CorrelationResult:
             f.create_dataset("cost", data=np.asarray(self.cost))
             f.create_dataset("damping", data=np.asarray(self.damping, dtype=np.float64))
             f.create_dataset("status", data=np.array(self.status, dtype=h5py.string_dtype()))
+            f.create_dataset("unseen_axes", data=_pad_axes(self.unseen_axes, self.q.shape))
             for name in ("a", "b", "iterations", "sigma", "message", "seconds"):
                 f.attrs[name] = getattr(self, name)
             f.attrs["timing"] = json.dumps(self.timing)
@@ -126,7 +134,8 @@ class CorrelationResult:
                        covariance=f["covariance"][()], sigma=float(f.attrs["sigma"]), fisher=f["fisher"][()],
                        message=str(f.attrs["message"]), seconds=float(f.attrs["seconds"]),
                        timing=json.loads(f.attrs.get("timing", "{}")),
-                       damping=list(f["damping"][()]) if "damping" in f else [])
+                       damping=list(f["damping"][()]) if "damping" in f else [],
+                       unseen_axes=_unpad_axes(f["unseen_axes"][()]) if "unseen_axes" in f else [])
 
     @staticmethod
     def load_inputs(path) -> dict:
@@ -141,6 +150,20 @@ class CorrelationResult:
             g = f["inputs"]
             return {"grains": grains_from_group(g["grains"]), "geometry": geometry_from_group(g["geometry"]),
                     "projections": g["projections"][()]}
+
+
+def _pad_axes(axes: list, q_shape) -> np.ndarray:
+    """unseen_axes as one array (n_grains, r, r), rows beyond each grain's count NaN."""
+    n, nd = q_shape
+    nr = 3 if nd == 6 else 1
+    out = np.full((n, nr, nr), np.nan)
+    for i, a in enumerate(axes):
+        out[i, :len(a)] = a
+    return out
+
+
+def _unpad_axes(padded: np.ndarray) -> list:
+    return [a[np.all(np.isfinite(a), axis=1)] for a in padded]
 
 
 def _scales(grains: GrainSet) -> np.ndarray:
@@ -245,7 +268,7 @@ def _exact_covariance_blocks(ne: NormalEquations, grains_seen, sigma: float, fix
 
 
 #: Default ``symmetry_tolerance`` of :func:`correlate` (see :meth:`GrainSet.rotation_visibility`).
-SYMMETRY_TOLERANCE = 0.015
+SYMMETRY_TOLERANCE = 0.03
 
 
 def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_affine: bool = True,
@@ -310,12 +333,18 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         sigma^2 (A^T A)^-1 (3.10b) over all observable grains and the gray levels, which also
         count the information grains share along common rays (in a dense pack the
         block-diagonal one understates the spread; up to 2 000 grains, a dense inverse).
-    symmetry_tolerance : grains whose reference image is (nearly) rotationally symmetric --
-        :meth:`GrainSet.rotation_visibility` below this, e.g. the homogeneous spheres of a bead
-        pack, whose radiographs do not change when they turn -- get a translation-only solve:
-        their rotations are held at q0 and they end with status ``"translation only"``, their
-        covariance holding the translation block (NaN in the rotation rows).  None solves every
-        grain for all its dofs.
+    symmetry_tolerance : rotations about axes the radiographs barely show are held at q0
+        instead of solved for.  Each grain's rotation axes and their visibilities come from its
+        reference image (:meth:`GrainSet.rotation_axes`); axes of visibility below the tolerance
+        are held -- the symmetry axis of a spheroid (``result.unseen_axes``), every axis of a
+        homogeneous sphere, whose grain then gets a translation-only solve (status
+        ``"translation only"``, NaN rotation rows in its covariance).  A rotation about an axis
+        of visibility v is measured to about delta / (v d) radians when the model errs by the
+        equivalent of a translation delta (d the grain size): on independent data (analytic
+        ellipsoids, 11-18 voxels, SART reference) rotations about axes of visibility 0.016-0.02
+        came out 7-15 degrees wrong, those above 0.05 within about 1 degree.  The default 0.03
+        holds spheres (0.007-0.014), spheroids with axes 2-4 % apart (0.016-0.018 on every axis)
+        and the symmetry axis of near-spheroids.  None solves every rotation.
     progress : show a tqdm bar of the iterations.
     """
     t_start = time.perf_counter()
@@ -344,15 +373,35 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         fixed = np.asarray(fixed)
         if fixed.shape != q.shape or fixed.dtype != bool:
             raise ValueError(f"fixed must be a boolean array of shape {q.shape}, got {fixed.dtype} {fixed.shape}")
+    # Rotations are solved for about each grain's own rotation axes (GrainSet.rotation_axes),
+    # so that a rotation its radiographs do not show -- about a sphere's every axis, a
+    # spheroid's symmetry axis -- can be held: with w = V w', the unknowns are w' and the held
+    # ones stay at q0 (tolerance None: coordinate axes, nothing held).  A grain with a rotation
+    # dof held by the caller keeps the coordinate axes.
+    nr = nd - nt
+    bases = np.broadcast_to(np.eye(nr), (grains.n_grains, nr, nr)).copy()
+    unseen = np.zeros((grains.n_grains, nr), dtype=bool)
     if symmetry_tolerance is not None:
         if not (np.isfinite(symmetry_tolerance) and symmetry_tolerance >= 0):
             raise ValueError(f"symmetry_tolerance must be a non-negative number or None, got {symmetry_tolerance!r}")
-        translation_only = grains.rotation_visibility() < symmetry_tolerance
-    else:
-        translation_only = np.zeros(grains.n_grains, dtype=bool)
-    if translation_only.any():
+        vis, axes = grains.rotation_axes()
+        free_rot = np.ones(grains.n_grains, dtype=bool) if fixed is None else ~fixed[:, nt:].any(axis=1)
+        unseen = (vis < symmetry_tolerance) & free_rot[:, None]
+        partial = unseen.any(axis=1) & ~unseen.all(axis=1)
+        bases[partial] = axes[partial]
+    translation_only = unseen.all(axis=1)
+    rotated = bool(np.any(bases != np.eye(nr)))
+    if unseen.any():
         fixed = np.zeros(q.shape, dtype=bool) if fixed is None else fixed.copy()
-        fixed[translation_only, nt:] = True
+        fixed[:, nt:] |= unseen
+
+    def to_q_axes(step_primed):
+        """A step in the unknowns (u, w') back to (u, w): w = V w' per grain."""
+        if not rotated:
+            return step_primed
+        out = step_primed.copy()
+        out[:, nt:] = np.einsum("gij,gj->gi", bases, step_primed[:, nt:])
+        return out
     n_q = q.size
     y = p_meas.ravel().astype(np.float64)
     scale = _scales(grains) if scale_rotations else np.ones(n_q)
@@ -370,10 +419,13 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     # secant: one voxel at first, then following each grain's steps (see below)
     steps = np.full(grains.n_grains, h_vox if adaptive else float(fd_step))
 
+    def in_axes(jq_):
+        return jq_.in_rotation_axes(bases, nt) if rotated else jq_
+
     def jac(qq):
         if jacobian == "analytic":
-            return grains.block_jacobian(geometry, qq, subrays=subrays, method=method)
-        return grains.block_jacobian(geometry, qq, subrays=subrays, secant_step=steps, method=method)
+            return in_axes(grains.block_jacobian(geometry, qq, subrays=subrays, method=method))
+        return in_axes(grains.block_jacobian(geometry, qq, subrays=subrays, secant_step=steps, method=method))
 
     n_unknowns = n_q + (2 if gray_affine else 0)
     r = residual(q, a, b)
@@ -387,15 +439,16 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
 
     def _trial(delta, predicted_):
         """(dq, q, r, F, gain ratio, a, b) after the step delta whose predicted decrease of F
-        is predicted_."""
+        is predicted_; dq in the unknowns (u, w')."""
         dq_ = (delta[:n_q] * scale).reshape(q.shape)
         a_, b_ = (a + delta[n_q], b + delta[n_q + 1]) if gray_affine else (a, b)
         t0_ = time.perf_counter()
-        r_ = residual(q + dq_, a_, b_)
+        q_ = q + to_q_axes(dq_)
+        r_ = residual(q_, a_, b_)
         timing["projection"] += time.perf_counter() - t0_
         f_ = float(r_ @ r_)
         rho_ = (cost[-1] - f_) / predicted_ if predicted_ > 0 else -1.0
-        return dq_, q + dq_, r_, f_, rho_, a_, b_
+        return dq_, q_, r_, f_, rho_, a_, b_
     message = "maximum number of iterations reached"
     bar = None
     if progress:
@@ -535,20 +588,20 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     # with the analytic blocks, 0.28 with one-voxel secant blocks); the thesis's fixed-step
     # differences when those were asked for.  A Jacobian still held is the one at q.
     if adaptive and (jq is None or np.any(steps > 0)):
-        jq = grains.block_jacobian(geometry, q, subrays=subrays)
+        jq = in_axes(grains.block_jacobian(geometry, q, subrays=subrays, method=method))
     elif jq is None:
         jq = jac(q)
     sig = float(sigma) if sigma is not None else float(np.sqrt(cost[-1] / max(y.size - n_unknowns, 1)))
-    fisher = jq.gram_blocks()
+    fisher = jq.gram_blocks()                   # in the unknowns (u, w'), back to (u, w) below
     cov = np.full((grains.n_grains, nd, nd), np.nan)
     status = []
     fp = jq.footprints                  # the Jacobian at q carries the footprints at q
     in_view = np.any((fp[..., 1] > fp[..., 0]) & (fp[..., 3] > fp[..., 2]), axis=1)
     s_all = _scales(grains).reshape(-1, nd)
     for i in range(grains.n_grains):
-        # a translation-only grain's information is its translation block; its rotations were
-        # not solved for and have no variance (NaN)
-        dofs = np.arange(nt) if translation_only[i] else np.arange(nd)
+        # the information of a grain is that of the dofs solved for: a rotation about an unseen
+        # axis (a bead's every axis, a spheroid's symmetry axis) has no variance
+        dofs = np.flatnonzero(~np.r_[np.zeros(nt, dtype=bool), unseen[i]])
         m = fisher[i][np.ix_(dofs, dofs)]
         ms = m * np.outer(s_all[i][dofs], s_all[i][dofs])
         ev = np.linalg.eigvalsh(ms) if np.all(np.isfinite(ms)) else np.array([0.0])
@@ -565,8 +618,21 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     if covariance == "exact":
         seen = [i for i, st in enumerate(status) if st in ("converged", "translation only", "not converged")]
         cov[seen] = _exact_covariance_blocks(NormalEquations(jq, _scales(grains), gray, r), seen, sig, fixed)
-        cov[np.ix_(np.flatnonzero(translation_only), np.arange(nt, nd), np.arange(nd))] = np.nan
-        cov[np.ix_(np.flatnonzero(translation_only), np.arange(nd), np.arange(nt, nd))] = np.nan
+    # back to the coordinate axes: the rotation block of a grain with held axes is the covariance
+    # of the rotation it was solved for (zero variance about the held axes, result.unseen_axes);
+    # a translation-only grain's rotation rows are NaN
+    if rotated:
+        t = np.broadcast_to(np.eye(nd), (grains.n_grains, nd, nd)).copy()
+        t[:, nt:, nt:] = bases
+        held = np.zeros((grains.n_grains, nd), dtype=bool)
+        held[:, nt:] = unseen
+        cov = np.where(held[:, :, None] | held[:, None, :], np.where(np.isnan(cov), 0.0, cov), cov)
+        cov = np.einsum("gij,gjk,glk->gil", t, cov, t)
+        fisher = np.einsum("gij,gjk,glk->gil", t, fisher, t)
+    cov[np.ix_(np.flatnonzero(translation_only), np.arange(nt, nd), np.arange(nd))] = np.nan
+    cov[np.ix_(np.flatnonzero(translation_only), np.arange(nd), np.arange(nt, nd))] = np.nan
+    unseen_axes = [bases[i][:, unseen[i]].T.copy() if unseen[i].any() and not translation_only[i]
+                   else np.zeros((0, nr)) for i in range(grains.n_grains)]
     return CorrelationResult(q=q, a=a, b=b, status=status, iterations=it, cost=cost, covariance=cov, sigma=sig,
                              fisher=fisher, message=message, seconds=time.perf_counter() - t_start,
-                             timing=timing, damping=damping)
+                             timing=timing, damping=damping, unseen_axes=unseen_axes)

@@ -195,46 +195,63 @@ class GrainSet:
         return Volume(out, self.voxel_size, self.grid_origin)
 
     def rotation_visibility(self, smoothing: float = 1.5) -> np.ndarray:
-        """How much each grain's image changes when it turns, against when it moves: (n,).
+        """How much each grain's image changes when it turns, against when it moves: (n,), the
+        largest of :meth:`rotation_axes`' visibilities.
+
+        It is 0 for a grain whose attenuation is symmetric under every rotation about its centre
+        (a homogeneous sphere) and of the order of the relative difference of its axes for an
+        ellipsoid.  Measured on partial-volume grains of radius 3-9 voxels (random sub-voxel
+        centres and orientations): homogeneous spheres 0.014 (radius 3) down to 0.0066 (radius
+        9), spheroids with axes 2-4 % apart 0.016-0.018, a sphere with a linear attenuation
+        gradient of 30 % across it 0.012-0.016, ellipsoids with axes 10-20 % apart 0.046-0.079.
+        """
+        return self.rotation_axes(smoothing)[0].max(axis=1)
+
+    def rotation_axes(self, smoothing: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
+        """Each grain's rotation directions and how visible a rotation about each is:
+        ``(visibility (n, r), axes (n, r, r))`` with r = 3 rotation components in 3D (1 in
+        2D), visibilities ascending and the matching unit rotation axes as the columns of
+        ``axes[i]``.
 
         For grain i with attenuation f and centre x0, a translation t changes f by
         -t . grad f and a rotation w by -w . ((x - x0) x grad f) (in 2D the scalar cross
         product).  With rotations scaled by the grain size d as the solver scales them
         (Fig. 2.12), T = sum grad f grad f^T and R = sum (r x grad f)(r x grad f)^T / d^2 with
         the cross term C give the rotation information left once translations are accounted
-        for, the Schur complement S = R - C^T T^-1 C; the visibility is
-        sqrt(lambda_max(S) / lambda_min(T)): the translation, as a fraction of d, that changes
-        the image as much as the most visible rotation of one radian.  It is 0 for a grain whose
-        attenuation is symmetric under every rotation about its centre (a homogeneous sphere:
-        grad f is radial) and of the order of the relative difference of its axes for an
-        ellipsoid.  The gradients are taken on the grain smoothed by a Gaussian of
-        ``smoothing`` voxels, which takes the one-voxel staircase of its voxelised edge out of
-        the gradient's direction.  Measured on partial-volume grains of radius 3-9 voxels
-        (random sub-voxel centres and orientations): homogeneous spheres 0.014 (radius 3) down
-        to 0.0066 (radius 9), spheroids with axes 2-4 % apart 0.016-0.018, a sphere with a
-        linear attenuation gradient of 30 % across it 0.012-0.016, ellipsoids with axes 10-20 %
-        apart 0.046-0.079.  A model error equivalent to a translation of delta voxels then turns
-        into rotation errors of about delta / (visibility d) radians: below ~0.015 a rotation
-        cannot be measured to a few degrees whatever the noise.
+        for, the Schur complement S = R - C^T T^-1 C; its eigenvectors are the axes and the
+        visibilities sqrt(lambda_k(S) / lambda_min(T)): the translation, as a fraction of d,
+        that changes the image as much as a rotation of one radian about that axis.  A
+        spheroid has one axis of visibility ~0 (its symmetry axis), a sphere three.  A model
+        error equivalent to a translation of delta voxels turns into a rotation error of about
+        delta / (visibility d) radians about that axis.  The gradients are taken on the grain
+        smoothed by a Gaussian of ``smoothing`` voxels, which takes the one-voxel staircase of
+        its voxelised edge out of the gradient's direction.
         """
         if not (np.isfinite(smoothing) and smoothing >= 0):
             raise ValueError(f"smoothing must be a non-negative number of voxels, got {smoothing!r}")
-        if float(smoothing) in self._visibility:
-            return self._visibility[float(smoothing)].copy()
+        key = float(smoothing)
+        if key not in self._visibility:
+            self._visibility[key] = self._rotation_axes(key)
+        vis, axes = self._visibility[key]
+        return vis.copy(), axes.copy()
+
+    def _rotation_axes(self, smoothing: float):
         d = self.ndim
-        out = np.empty(self.n_grains)
+        r_dofs = 3 if d == 3 else 1
+        vis = np.empty((self.n_grains, r_dofs))
+        axes = np.empty((self.n_grains, r_dofs, r_dofs))
         pad = int(np.ceil(3 * smoothing)) + 1
+        h = self.voxel_size[::-1]                                       # array axes (z, [y,] x)
         for i in range(self.n_grains):
             a, b = self._offsets[i], self._offsets[i + 1]
             f = np.pad(self._data[a:b].reshape(self._shapes_zyx[i]).astype(np.float64), pad)
             if smoothing > 0:
                 f = ndimage.gaussian_filter(f, smoothing)
-            h = self.voxel_size[::-1]                                   # array axes (z, [y,] x)
             grad = np.stack(np.gradient(f, *h)[::-1], axis=-1).reshape(-1, d)      # (x, [y,] z)
             pos = np.stack(np.indices(f.shape)[::-1], axis=-1).reshape(-1, d) * self.voxel_size
             w = f.ravel()
             r = pos - (pos * w[:, None]).sum(axis=0) / w.sum()
-            size = float(np.max(np.array(f.shape[::-1]) - 2 * pad) * np.max(self.voxel_size))
+            size = float(np.max((np.array(f.shape[::-1]) - 2 * pad) * self.voxel_size))
             if d == 3:
                 turn = np.cross(r, grad) / size
             else:
@@ -242,9 +259,10 @@ class GrainSet:
             t_info = grad.T @ grad
             cross = grad.T @ turn
             schur = turn.T @ turn - cross.T @ np.linalg.solve(t_info, cross)
-            out[i] = np.sqrt(max(float(np.linalg.eigvalsh(schur).max()), 0.0) / float(np.linalg.eigvalsh(t_info).min()))
-        self._visibility[float(smoothing)] = out
-        return out.copy()
+            ev, vec = np.linalg.eigh(0.5 * (schur + schur.T))
+            vis[i] = np.sqrt(np.clip(ev, 0.0, None) / float(np.linalg.eigvalsh(t_info).min()))
+            axes[i] = vec
+        return vis, axes
 
     # -- motion --------------------------------------------------------------------------
     def _motion(self, q) -> np.ndarray:

@@ -76,6 +76,19 @@ class BlockJacobian:
         """Per-grain Fisher blocks J_i^T J_i, shape (n_grains, dofs, dofs) (3.9a), (3.12)."""
         return self._op.gram_blocks()
 
+    def in_rotation_axes(self, axes, translations: int = 3) -> "BlockJacobian":
+        """The Jacobian with respect to rotations about per-grain orthonormal ``axes`` (n_grains,
+        r, r) -- columns of axes[i] -- instead of the coordinate axes: with w = axes[i] w', the
+        rotation columns become J_w axes[i] (chain rule).  The translation columns (the first
+        ``translations``) are unchanged."""
+        nd, t = self.dofs, int(translations)
+        v = np.asarray(axes, dtype=np.float64)
+        values = self.values.copy()
+        for g in range(self.n_grains):
+            block = values[self.offsets[g]:self.offsets[g + 1]].reshape(-1, nd)
+            block[:, t:] = block[:, t:] @ v[g]
+        return BlockJacobian(self.footprints, self.offsets, values, self.projection_shape, nd)
+
     def _rows_cols(self) -> tuple[int, int]:
         s = self.projection_shape
         return (s[1], s[2]) if len(s) == 3 else (1, s[1])

@@ -121,7 +121,8 @@ def monte_carlo(grains: GrainSet, geometry, q_true, sigma: float, n_realisations
         raise ValueError("n_realisations must be an integer >= 2")
     clean = grains.project(geometry, q_true, subrays=subrays, method=method)
     seeds = np.random.SeedSequence(seed).spawn(int(n_realisations))
-    options = {"gray_affine": False, "subrays": subrays, "sigma": sigma, "jacobian": "analytic", "method": method}
+    options = {"gray_affine": False, "subrays": subrays, "sigma": sigma, "jacobian": "analytic", "method": method,
+               "symmetry_tolerance": None}          # model data: every rotation is measurable
     options.update(correlate_options)
 
     def one(ss):
