@@ -147,6 +147,100 @@ def _ddpc_demo(args) -> int:
     return 0
 
 
+def _add_settings_options(parser_) -> None:
+    """One option per key of grainlab.ddpc.settings.KEYS (the config file's keys), default None:
+    only what is given on the command line overrides the config file."""
+    from grainlab.ddpc.settings import KEYS
+
+    for key in KEYS:
+        name = key.dotted.replace(".", "__")
+        label = f"[{key.section}] {key.name}" if key.section else key.name
+        text = f"{key.help} (config key {label})"
+        if key.kind == "bool":
+            if key.default is False:
+                parser_.add_argument(key.flag, dest=name, action="store_const", const=True, default=None, help=text)
+            else:
+                parser_.add_argument(key.flag, dest=name, action=argparse.BooleanOptionalAction, default=None,
+                                     help=text)
+        elif key.kind == "choice":
+            parser_.add_argument(key.flag, dest=name, choices=key.choices, default=None, help=text)
+        else:
+            metavar = {"path": "PATH", "int": "N", "float": "X", "floats": "X[,Y,Z]", "ints3": "NZ,NY,NX"}[key.kind]
+            if key.section == "detector" and key.kind == "floats":
+                metavar = "U[,V]"
+            parser_.add_argument(key.flag, dest=name, default=None, metavar=metavar, help=text)
+
+
+def _numbers(key, text: str):
+    """A command-line value of a numeric key: one number, or numbers separated by commas."""
+    from grainlab.ddpc.settings import SettingsError
+
+    try:
+        parts = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise SettingsError(f"{key.flag} takes numbers separated by commas, got {text!r}") from None
+    if key.kind in ("int", "float") and len(parts) != 1:
+        raise SettingsError(f"{key.flag} takes one number, got {text!r}")
+    if key.kind in ("int", "ints3"):
+        if any(not np.isfinite(v) or v != int(v) for v in parts):
+            raise SettingsError(f"{key.flag} takes integers, got {text!r}")
+        parts = [int(v) for v in parts]
+    if key.kind in ("int", "float"):
+        return parts[0]
+    return parts if key.kind == "ints3" or len(parts) > 1 else parts[0]
+
+
+def _cli_settings(args, command: str) -> dict:
+    """defaults < config file < command line, validated (SettingsError before any work)."""
+    from grainlab.ddpc.settings import KEYS, SettingsError, defaults, load_toml, merge, validate
+
+    settings = defaults()
+    if getattr(args, "config", None):
+        settings = merge(settings, load_toml(args.config), where=args.config)
+    given: dict = {}
+    for key in KEYS:
+        value = getattr(args, key.dotted.replace(".", "__"))
+        if value is None:
+            continue
+        if key.kind in ("floats", "ints3", "int", "float"):
+            value = _numbers(key, value)
+        (given.setdefault(key.section, {}) if key.section else given)[key.name] = value
+    settings = merge(settings, given, where="command line")
+    return validate(settings, command)
+
+
+def _run_ddpc_files(args, command: str) -> int:
+    from grainlab.ddpc import pipeline
+    from grainlab.ddpc.settings import SettingsError
+    from grainlab.io import DataFileError, RTKGeometryError
+
+    prog = f"grainlab ddpc {command}"
+    quiet = args.quiet
+    log = None if quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    try:
+        settings = _cli_settings(args, command)
+        run = pipeline.run_correlate if command == "correlate" else pipeline.track
+        summary = run(settings, progress=not quiet, log=log)
+    except (SettingsError, DataFileError, RTKGeometryError, FileNotFoundError, FileExistsError, NotADirectoryError,
+            IsADirectoryError, PermissionError, ValueError, TypeError) as err:
+        print(f"{prog}: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: stopped (Ctrl-C); finished results are kept -- run the same command again to resume",
+              file=sys.stderr)
+        return 130
+    print(json.dumps(summary, default=float))
+    return 0
+
+
+def _ddpc_correlate(args) -> int:
+    return _run_ddpc_files(args, "correlate")
+
+
+def _ddpc_track(args) -> int:
+    return _run_ddpc_files(args, "track")
+
+
 def _counts(statuses) -> str:
     values = list(statuses)
     return ", ".join(f"{values.count(k)} {k}" for k in ("finished", "interrupted", "pending"))
@@ -244,6 +338,28 @@ def main(argv=None) -> int:
     ddpc_sub = p.add_subparsers(dest="ddpc_command", required=True)
     add_ddpc_demo(ddpc_sub.add_parser("demo", help="correlate grain motions on a synthetic 3D sample; write HDF5 + PNG"),
                   "grainlab-ddpc-demo")
+    c = ddpc_sub.add_parser(
+        "correlate", help="D-DPC on your files: reference volume + labels (or its scan) and the deformed state's "
+                          "projections + geometry -> ddpc_result.h5, grains.csv, grains.vtu, a PNG",
+        description="Measure every grain's rigid motion from a few projections of the deformed state. Every option "
+                    "is also a key of a TOML config file (--config); the command line wins. Outputs in --output: "
+                    "ddpc_result.h5 (motions, covariances, status, inputs), grains.csv (one row per grain), "
+                    "grains.vtu (ParaView), ddpc_summary.png.")
+    c.add_argument("--config", metavar="FILE.toml", default=None, help="read settings from a TOML file first")
+    c.add_argument("--quiet", action="store_true", help="no progress lines or bars (the JSON summary still prints)")
+    _add_settings_options(c)
+    c.set_defaults(func=_ddpc_correlate)
+    tr = ddpc_sub.add_parser(
+        "track", help="a creep series from a TOML config: each deformed state warm-started from the previous one; "
+                      "cumulative and incremental motions; resumable",
+        description="Run D-DPC on the [[steps]] of CONFIG in order, each from the previous step's motions. Writes "
+                    "steps/NNN_name_* per step, track.csv (cumulative and incremental motions per step and grain) and "
+                    "track.json; a killed run resumes after its last finished step. Command-line options override "
+                    "the config's keys.")
+    tr.add_argument("config", metavar="CONFIG.toml", help="the series' config (see 'grainlab ddpc track --help')")
+    tr.add_argument("--quiet", action="store_true", help="no progress lines or bars")
+    _add_settings_options(tr)
+    tr.set_defaults(func=_ddpc_track)
     e = ddpc_sub.add_parser("experiment", help="the sec. 2.8 experiment on the synthetic scanner: SART, segmentation, "
                                                "D-DPC with 4 projections, ID-Track / DV-DIC baselines (Tables 2.3-2.5)")
     e.add_argument("--output", default="grainlab-experiment", help="output folder (default grainlab-experiment)")
