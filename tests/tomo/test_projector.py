@@ -159,6 +159,19 @@ def test_adjoint_dot_product(rng, ndim, cone, method):
     assert abs(lhs - rhs) <= 1e3 * F64 * scale
 
 
+def test_volume_is_taken_by_numpy_as_its_voxels(rng):
+    """backproject returns a Volume (it lives on a grid), project an array; NumPy takes both
+    the same way: np.asarray(volume) is its data (no copy), np.vdot works on it directly."""
+    vol = random_volume(rng, 3)
+    geo = random_vector_geometry(rng, 3, n_angles=3, cone=True)
+    y = rng.normal(size=geo.projection_shape)
+    aty = backproject(y, geo, vol)
+    assert np.asarray(aty) is aty.data
+    assert np.vdot(vol, aty) == np.vdot(vol.data, aty.data)
+    assert np.asarray(aty, dtype=np.float32).dtype == np.float32
+    assert np.array(aty, copy=True) is not aty.data
+
+
 def test_backprojection_of_one_ray_is_its_chords(rng):
     """A^T e_k puts each crossed voxel's chord length in that voxel: sums to the chord."""
     vol = Volume(np.zeros((10, 12)), 1.0)

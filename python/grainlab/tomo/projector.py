@@ -145,7 +145,8 @@ def backproject(sinogram, geometry: Geometry, volume_like: Volume, method: str =
 
     ``sinogram`` must have shape ``geometry.projection_shape``; it is used in the dtype of
     ``volume_like``, which the result has as well.  Satisfies <A x, y> = <x, A^T y> to
-    round-off (tested).
+    round-off (tested).  The result is a :class:`Volume` (it lives on that grid); NumPy takes it
+    as its voxel array (``np.asarray``, ``np.vdot``), as it takes :func:`project`'s projections.
     """
     if not isinstance(volume_like, Volume):
         raise TypeError(f"volume_like must be a grainlab.tomo.Volume, got {type(volume_like).__name__}")

@@ -39,6 +39,14 @@ class Volume:
         else:
             self.origin = per_axis("origin", origin, d)
 
+    def __array__(self, dtype=None, copy=None):
+        """The voxel values, so that NumPy functions take a Volume as they take the array
+        :func:`~grainlab.tomo.project` returns (``np.asarray(backproject(...))``)."""
+        if copy is False and dtype is not None and np.dtype(dtype) != self.data.dtype:
+            raise ValueError("a Volume's data cannot be viewed in another dtype without a copy")
+        a = self.data if dtype is None else self.data.astype(dtype, copy=False)
+        return a.copy() if copy else a
+
     @property
     def ndim(self) -> int:
         return self.data.ndim
