@@ -184,42 +184,30 @@ def _below_noise(ne: NormalEquations, active, last_step, scale, sigma: float) ->
     return bool(np.all(last_step.ravel() < 0.01 * std))
 
 
-#: The undamped step below which a heavily damped stall of Joseph's model counts as stationary,
-#: in voxels (rotations as w d, Fig. 2.12).
-_STATIONARY_VOXELS = 1e-3
-
-
-def _stall_or_floor(ne: NormalEquations, active, sigma: float | None, cg_tolerance: float,
-                    stationary_length: float | None = None) -> str:
+def _stall_or_floor(ne: NormalEquations, active, sigma: float | None, cg_tolerance: float) -> str:
     """Heavily damped, tiny steps: stationary up to kinks, or stuck?
 
     With noisy data F is piecewise smooth down to the noise floor, and near its minimum the
-    kinks of Fig. 2.13 keep the damping high.  The undamped Gauss-Newton step says how far the
-    minimum of the local model still is:
-
-    * When the noise level sigma is known, that step is compared with the statistical
-      uncertainty of each unknown, sigma sqrt(diag M_i^-1) from the per-grain blocks (3.13): if
-      what is left to move is below 10 % of it -- adding at most 1 % to the error variance --
-      the remaining error is noise, not the solver ("at the noise floor").
-    * ``stationary_length`` (Joseph's model): its projection is continuous in q, and its kinks
-      -- where a ray's sample points cross a plane of voxel centres -- are dense but tiny, so
-      on data it cannot fit exactly (a real scan; F_min > 0) the damping climbs where the
-      minimum is already reached.  An undamped step below that length for every unknown
-      (1e-3 voxel, rotations as w d: a tenth of the best accuracy D-DPC reaches on noisy data,
-      0.004 voxel in the sec. 2.8 experiment) is a stationary point ("stationary at the model's kinks").
-      The chord model's kinks are a staircase one voxel wide, whose flats hold secondary
-      minima; there a stall without a known sigma stays "not converged" (sigma estimated from
-      F would also excuse a secondary minimum).
+    kinks of Fig. 2.13 keep the damping high.  When the noise level sigma is known, the
+    undamped Gauss-Newton step is compared with the statistical uncertainty of each unknown,
+    sigma sqrt(diag M_i^-1) from the per-grain blocks (3.13): if what is left to move is below
+    10 % of it -- adding at most 1 % to the error variance -- the remaining error is noise, not
+    the solver ("at the noise floor").  Otherwise the stall stays "not converged" (sigma
+    estimated from F would also excuse a secondary minimum); Joseph's model gets a line search
+    first (see :func:`correlate`).
     """
     stalled = "stalled: steps small only because of heavy damping"
-    if sigma is None and stationary_length is None:
+    if sigma is None:
         return stalled
     step = ne.solve(1e-12, active, tolerance=cg_tolerance)
-    if sigma is not None and not np.any(np.abs(step[:ne.n_q]) > 0.1 * ne.standard_deviations(sigma, active)):
-        return "at the noise floor"
-    if stationary_length is not None and not np.any(np.abs(step[:ne.n_q]) > stationary_length):
-        return "stationary at the model's kinks"
-    return stalled
+    if np.any(np.abs(step[:ne.n_q]) > 0.1 * ne.standard_deviations(sigma, active)):
+        return stalled
+    return "at the noise floor"
+
+
+#: Line searches along the undamped Gauss-Newton step that a stalled solve of Joseph's model
+#: may take before it ends (each costs one Jacobian and up to 7 projections).
+_MAX_LINE_SEARCHES = 10
 
 
 #: Covariance options of :func:`correlate`.
@@ -412,7 +400,6 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         return grains.project(geometry, qq, method=method, subrays=subrays).ravel().astype(np.float64) - (aa * y + bb)
 
     h_vox = float(np.max(grains.voxel_size))
-    stationary = _STATIONARY_VOXELS * h_vox if method == "joseph" else None
     adaptive = jacobian == "secant"
     if not (np.isfinite(fd_step) and fd_step > 0):
         raise ValueError(f"fd_step must be a positive length, got {fd_step!r}")
@@ -428,6 +415,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
         return in_axes(grains.block_jacobian(geometry, qq, subrays=subrays, secant_step=steps, method=method))
 
     n_unknowns = n_q + (2 if gray_affine else 0)
+
     r = residual(q, a, b)
     cost = [float(r @ r)]
     damping = []
@@ -459,6 +447,7 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
     jq = None
     ne = None
     g_first = None
+    line_searches = 0
     timing = {"projection": 0.0, "jacobian": 0.0, "linear_solve": 0.0}
     # F at the round-off level of the projections: each pixel of the model (and of data stored
     # in the same precision) is rounded to ~eps |P|, so F cannot drop below ~eps^2 |P|^2
@@ -569,13 +558,46 @@ def correlate(grains: GrainSet, geometry: Geometry, projections, q0=None, gray_a
             # per unknown (F - F_min is a chi-square in the unknowns).
             message = "at the noise floor"
             break
-        if small_u and small_w:
-            message = _stall_or_floor(ne, active, sigma, cg_tolerance, stationary) if damped else "step below tolerance"
-            break
-        if decrease <= cost_tolerance * max(cost[-2], 1e-300):
-            message = (_stall_or_floor(ne, active, sigma, cg_tolerance, stationary) if damped
-                       else "relative decrease of F below tolerance")
-            break
+        if (small_u and small_w) or decrease <= cost_tolerance * max(cost[-2], 1e-300):
+            if not damped:
+                message = "step below tolerance" if small_u and small_w else "relative decrease of F below tolerance"
+                break
+            message = _stall_or_floor(ne, active, sigma, cg_tolerance)
+            if message == "at the noise floor" or method != "joseph":
+                break
+            # Joseph's projection is continuous in q and its kinks -- where a ray's sample
+            # points cross a plane of voxel centres -- are dense but tiny: on data it cannot fit
+            # exactly (a real scan, F_min > 0) they keep the damping high short of the minimum,
+            # where the damped steps (towards the gradient) fail.  A line search along the
+            # undamped Gauss-Newton step at the iterate, at fractions 1, 1/2, ..., 1/64, takes
+            # what decrease is there and the solve goes on; where there is none either the
+            # iterate is a minimum up to the kinks.
+            t0 = time.perf_counter()
+            jq = jac(q)
+            timing["jacobian"] += time.perf_counter() - t0
+            ne = NormalEquations(jq, scale, gray, r, linear_solver)
+            active = ne.active()
+            if fixed is not None:
+                active[:n_q] &= ~fixed.ravel()
+            gn = ne.solve(1e-12, active, tolerance=cg_tolerance)
+            best = None
+            for t in 0.5 ** np.arange(7):
+                trial = _trial(t * gn, 1.0)
+                if trial[3] < cost[-1] * (1.0 - 1e-12) and (best is None or trial[3] < best[3]):
+                    best = trial
+            if best is None:
+                message = "stationary at the model's kinks"
+                break
+            if line_searches >= _MAX_LINE_SEARCHES:
+                break
+            line_searches += 1
+            q, r, a, b = best[1], best[2], best[5], best[6]
+            cost.append(best[3])
+            damping.append(0.0)
+            lam[:] = 1e-3
+            nu[:] = 2.0
+            jq = None
+            message = "maximum number of iterations reached"
     if bar is not None:
         bar.close()
     if ne is not None:
