@@ -250,6 +250,27 @@ geometry = "day2.xml"
     assert run.returncode == 2 and "computed from other inputs or settings" in run.stderr
 
 
+def test_reference_from_volume_checks_its_labels(rng):
+    from grainlab.tomo import Volume
+
+    vol = Volume(np.zeros((10, 11, 12)), 1.0)
+    vol.data[2:5, 2:5, 2:5] = 1.0
+    labels = np.zeros((10, 11, 12), dtype=np.int32)
+    labels[2:5, 2:5, 2:5] = 1
+    labels[7:9, 7:9, 7:9] = 2                                  # on voxels of zero attenuation
+    with pytest.raises(ValueError, match="label 2 has no positive attenuation"):
+        pipeline.reference_from_volume(vol, labels, halo=0)
+    with pytest.raises(ValueError, match="must be the same grid"):
+        pipeline.reference_from_volume(vol, labels[:-1])
+    with pytest.raises(ValueError, match="holds no grain"):
+        pipeline.reference_from_volume(vol, np.zeros_like(labels))
+    with pytest.raises(TypeError, match="integers"):
+        pipeline.reference_from_volume(vol, labels.astype(float))
+    labels[7:9, 7:9, 7:9] = 0
+    ref = pipeline.reference_from_volume(vol, labels, halo=1, container=False)
+    assert ref.grains.n_grains == 1 and ref.grains.sub_volume(0).shape == (5, 5, 5)      # grown by the halo
+
+
 def test_bad_inputs_are_refused_before_any_work(scans, tmp_path):
     write_scan_files(tmp_path, scans["raw4"], scans["geo4"], "moved")
     vol = tmp_path / "vol.tif"

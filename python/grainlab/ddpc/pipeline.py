@@ -171,9 +171,9 @@ def reference_from_scan(projections, geometry: Geometry, grid_shape, voxel_size,
     stops at the discrepancy ``target`` -- by default 1.05 times the noise level estimated from
     the scan itself (:func:`grainlab.tomo.reconstruction.noise_from_differences`) -- or where
     that target is out of reach, or at the cap.  The segmentation seeds ``n_grains`` grains if
-    given, else the most stable count.  With a ``workdir`` the reconstruction (``sart.h5``
-    checkpoint, resumable) and the result (``reference.h5``, reused when the same inputs come
-    again) are cached there, and the volume and labels written as ``reference_volume.tif`` and
+    given, else the most stable count.  With a ``workdir`` the reconstruction (a ``sart-*.h5``
+    checkpoint while it runs: a killed run resumes from it) and the result (``reference.h5``,
+    reused when the same inputs come again) are cached there, and the volume and labels written as ``reference_volume.tif`` and
     ``reference_labels.tif`` (Fiji stacks, [z, y, x]; a later run can take them as
     ``--reference`` / ``--labels``).
     """
@@ -197,7 +197,9 @@ def reference_from_scan(projections, geometry: Geometry, grid_shape, voxel_size,
     noise = noise_from_differences(p)
     if target is None:
         target = 1.05 * noise * np.sqrt(p.size) / float(np.linalg.norm(p.astype(np.float64)))
-    checkpoint = None if workdir is None else os.path.join(workdir, "sart.h5")
+    # the checkpoint is named after the inputs, so another reconstruction in the same folder
+    # never meets it; it goes once reference.h5 holds the result
+    checkpoint = None if workdir is None else os.path.join(workdir, f"sart-{key[:12]}.h5")
     say(f"reference: SART of {p.shape[0]} projections on a {'x'.join(map(str, grid.shape))} grid "
         f"({method}, {subrays}x{subrays} sub-rays, target epsilon {100 * target:.3g} %)")
     rec: SartResult = sart(p, geometry, grid, iterations=iterations, subsets=min(int(subsets), p.shape[0]),
@@ -221,6 +223,7 @@ def reference_from_scan(projections, geometry: Geometry, grid_shape, voxel_size,
         write_tiff(os.path.join(workdir, "reference_volume.tif"), ref.volume, overwrite=True)
         write_tiff(os.path.join(workdir, "reference_labels.tif"), ref.labels, voxel_size=ref.volume.voxel_size,
                    overwrite=True)
+        os.remove(checkpoint)
     return ref
 
 
@@ -296,7 +299,8 @@ def measure(grains: GrainSet, geometry: Geometry, projections, q0=None, sigma: f
 def grain_table(result: CorrelationResult, grains: GrainSet, q=None, covariance=None) -> dict:
     """One row per grain: label, reference centre, motion (u in length units, rotation vector in
     degrees and its angle), predicted standard deviations (sqrt of the covariance's diagonal;
-    NaN where not solved for), status, size.  ``q`` / ``covariance`` replace the result's (e.g.
+    NaN where not solved for), status, size, the visibility of the least visible rotation axis
+    solved for (NaN for translation-only grains) and the number of axes held.  ``q`` / ``covariance`` replace the result's (e.g.
     incremental motions)."""
     q = result.q if q is None else np.asarray(q)
     cov = result.covariance if covariance is None else np.asarray(covariance)
@@ -324,6 +328,14 @@ def grain_table(result: CorrelationResult, grains: GrainSet, q=None, covariance=
         cols["std_w_deg"] = np.rad2deg(std[:, 2])
     cols["status"] = list(result.status)
     cols["size"] = grains.size
+    # how visible the least visible rotation solved for is (GrainSet.rotation_axes): a rotation
+    # about an axis of visibility v is off by about delta / (v d) for a model error delta, so
+    # grains below ~0.05 have rotations to treat with care; unseen axes: those held
+    vis, _ = grains.rotation_axes()
+    held = [len(a) for a in result.unseen_axes] if result.unseen_axes else [0] * grains.n_grains
+    cols["rotation_visibility"] = np.array([np.nan if k == vis.shape[1] else float(v[k])
+                                            for v, k in zip(np.sort(vis, axis=1), held)])
+    cols["unseen_axes"] = np.array(held, dtype=np.int64)
     return cols
 
 
