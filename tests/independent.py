@@ -53,6 +53,28 @@ class Ellipsoid:
         return 2.0 * np.sqrt(np.clip(disc, 0.0, None)) / qa
 
 
+def ellipsoid_sample(rng, n: int = 12, grid: int = 48, r_min: float = 3.6, r_max: float = 7.0,
+                     dense: int = 3) -> list:
+    """``n`` ellipsoids of distinct sizes (longest semi-axes evenly spread over
+    [r_min, r_max] voxels, the others 0.7-0.9 and 0.55-0.75 of it), random orientations, at
+    least 1.5 voxels apart (bounding spheres) inside a grid of ``grid`` voxels centred on the
+    origin; attenuation 0.06 per voxel, 0.12 for the first ``dense`` placed (+-10 %)."""
+    sizes = np.linspace(r_min, r_max, n)
+    rng.shuffle(sizes)
+    bodies = []
+    for k, r in enumerate(sizes):
+        for _ in range(5000):
+            axes = r * np.array([1.0, rng.uniform(0.7, 0.9), rng.uniform(0.55, 0.75)])
+            c = rng.uniform(-grid / 2 + axes[0] + 2.5, grid / 2 - axes[0] - 2.5, 3)
+            if all(np.linalg.norm(c - b.centre) > axes[0] + b.semi_axes[0] + 1.5 for b in bodies):
+                mu = (0.12 if k < dense else 0.06) * rng.uniform(0.9, 1.1)
+                bodies.append(Ellipsoid(c, axes, Rotation.random(random_state=rng).as_matrix(), mu))
+                break
+        else:
+            raise ValueError(f"could not place grain {k} of {n} in a grid of {grid} voxels")
+    return bodies
+
+
 def pixel_rays(geometry, subrays: int):
     """Sub-ray origins and unit directions, shape (n_angles, rows, cols, s*s, 3), from the
     vectors of ``geometry.vectors()``: pixel (i, j) sub-pixel (a, b) sits at

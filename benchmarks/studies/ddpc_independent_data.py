@@ -21,10 +21,9 @@ import sys
 import time
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
-from tests.independent import Ellipsoid, radiographs  # noqa: E402
+from tests.independent import ellipsoid_sample, radiographs  # noqa: E402
 
 import grainlab  # noqa: E402
 from grainlab.ddpc import pipeline  # noqa: E402
@@ -37,17 +36,7 @@ SOD, SDD, PIXEL = 1385.46 / 0.112, 1567.04 / 0.112, 0.127 / 0.112
 
 def case(seed: int, n: int, r_min: float, r_max: float, n_angles: int, i0: float = 9e4) -> dict:
     rng = np.random.default_rng(seed)
-    sizes = np.linspace(r_min, r_max, 12)
-    rng.shuffle(sizes)
-    bodies = []
-    for k, r in enumerate(sizes):
-        for _ in range(5000):
-            axes = r * np.array([1.0, rng.uniform(0.7, 0.9), rng.uniform(0.55, 0.75)])
-            c = rng.uniform(-n / 2 + axes[0] + 2.5, n / 2 - axes[0] - 2.5, 3)
-            if all(np.linalg.norm(c - b.centre) > axes[0] + b.semi_axes[0] + 1.5 for b in bodies):
-                bodies.append(Ellipsoid(c, axes, Rotation.random(random_state=rng).as_matrix(),
-                                        (0.12 if k < 3 else 0.06) * rng.uniform(0.9, 1.1)))
-                break
+    bodies = ellipsoid_sample(rng, 12, n, r_min, r_max)
     ndet = int(np.ceil(n * 1.2 * SDD / SOD / PIXEL))
     ref_geo = ConeBeam3D(SOD, SDD, PIXEL, (ndet, ndet), np.arange(n_angles) * 360.0 / n_angles)
     t0 = time.perf_counter()

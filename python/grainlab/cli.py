@@ -192,7 +192,7 @@ def _numbers(key, text: str):
 
 def _cli_settings(args, command: str) -> dict:
     """defaults < config file < command line, validated (SettingsError before any work)."""
-    from grainlab.ddpc.settings import KEYS, SettingsError, defaults, load_toml, merge, validate
+    from grainlab.ddpc.settings import KEYS, defaults, load_toml, merge, validate
 
     settings = defaults()
     if getattr(args, "config", None):

@@ -25,7 +25,6 @@ import sys
 import numpy as np
 import pytest
 import tifffile
-from scipy.spatial.transform import Rotation
 
 from grainlab.ddpc import pipeline
 from grainlab.ddpc.experiment import refer_to_centres
@@ -33,33 +32,17 @@ from grainlab.io import read_table_csv, write_rtk_geometry
 from grainlab.tomo import ConeBeam3D
 from grainlab.tomo.preprocess import line_integrals_from_counts
 from grainlab.tomo.reconstruction import snr
-from tests.independent import Ellipsoid, radiographs
+from tests.independent import ellipsoid_sample, radiographs
 
 N = 48
 SOD, SDD, PIXEL = 1385.46 / 0.112, 1567.04 / 0.112, 0.127 / 0.112      # sec. 2.8, in voxels of 0.112 mm
 NDET = int(np.ceil(N * 1.2 * SDD / SOD / PIXEL))
 
 
-def sample(rng, n=12, r_min=3.6, r_max=7.0):
-    sizes = np.linspace(r_min, r_max, n)
-    rng.shuffle(sizes)
-    bodies = []
-    for k, r in enumerate(sizes):
-        for _ in range(5000):
-            axes = r * np.array([1.0, rng.uniform(0.7, 0.9), rng.uniform(0.55, 0.75)])
-            c = rng.uniform(-N / 2 + axes[0] + 2.5, N / 2 - axes[0] - 2.5, 3)
-            if all(np.linalg.norm(c - b.centre) > axes[0] + b.semi_axes[0] + 1.5 for b in bodies):
-                mu = (0.12 if k < 3 else 0.06) * rng.uniform(0.9, 1.1)
-                bodies.append(Ellipsoid(c, axes, Rotation.random(random_state=rng).as_matrix(), mu))
-                break
-    assert len(bodies) == n
-    return bodies
-
-
 @pytest.fixture(scope="module")
 def scans():
     rng = np.random.default_rng(0)
-    bodies = sample(rng)
+    bodies = ellipsoid_sample(rng, grid=N)
     ref_geo = ConeBeam3D(SOD, SDD, PIXEL, (NDET, NDET), np.arange(180) * 2.0)
     ref_raw = radiographs(bodies, ref_geo, rng, i0=9e4, subrays=4)
     q = np.c_[rng.uniform(-1.5, 1.5, (12, 3)), np.deg2rad(rng.uniform(-3, 3, (12, 3)))]

@@ -535,7 +535,7 @@ def track(settings: dict, progress: bool = True, log=print) -> dict:
     key = _fingerprint(reference.info.get("fingerprint") or _fingerprint(reference.volume.data, reference.labels),
                        options, {k: c[k] for k in ("sigma", "max_iterations", "two_pass")}, s["reference"]["halo"],
                        s["reference"]["container"])
-    results, records = [], []
+    results = []
     q_prev = None
     for k, (step, (p, g)) in enumerate(zip(s["steps"], states)):
         key = _fingerprint(key, p, *_geometry_arrays(g))
@@ -576,7 +576,6 @@ def _track_table(results, names, grains: GrainSet) -> dict:
     rows: dict = {}
     q_prev = np.zeros_like(results[0].q)
     cov_prev = np.zeros_like(results[0].covariance)
-    nt = grains.ndim
     for k, (res, name) in enumerate(zip(results, names)):
         inc = incremental_motion(q_prev, res.q)
         cum = grain_table(res, grains)
