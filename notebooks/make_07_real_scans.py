@@ -59,7 +59,8 @@ SMALL = os.environ.get("GRAINLAB_NOTEBOOK_SMALL") == "1"
 config = ExperimentConfig.quick() if SMALL else ExperimentConfig()   # binning 4 / 2, 5 / 15 grains
 lab = tempfile.mkdtemp(prefix="grainlab-lab-")                        # the lab's folder
 T0 = time.perf_counter()
-print(f"grainlab {grainlab.__version__}; {config.n_grains} grains, {config.voxel_size:.3f} mm voxels; files in {lab}")
+print(f"grainlab {grainlab.__version__}; {config.n_grains} grains, {config.voxel_size:.3f} mm voxels")
+os.chdir(lab)                 # paths below are relative to the lab's folder, as a user's would be
 """),
     md(r"""
 ## 1 · The lab's files
@@ -86,7 +87,7 @@ h = config.voxel_size
 geometries = {"reference": sc.thesis_geometry(np.arange(config.n_angles) * 360.0 / config.n_angles, config.binning),
               "moved": sc.thesis_geometry([0.0, 45.0, 90.0, 135.0], config.binning)}
 for name, state in (("reference", sample), ("moved", moved)):
-    folder = os.path.join(lab, name)
+    folder = name
     os.makedirs(folder)
     scan = sc.Scanner(geometries[name], i0=config.i0, frames=config.frames, voxel_size=h,
                       subrays=config.scan_subrays).scan(state, rng, intensity=0.99 if name == "moved" else 1.0)
@@ -97,8 +98,8 @@ for name, state in (("reference", sample), ("moved", moved)):
     tifffile.imwrite(os.path.join(folder, "dark.tif"), layout.to_rtk(scan.dark[None])[0].astype(np.float32))
 pixel = geometries["moved"].pixel_size[0]
 print("pixel size", pixel, "mm; detector", geometries["moved"].detector_shape, "; RTK layout:", layout)
-print(sorted(os.listdir(os.path.join(lab, "moved"))))
-print(open(os.path.join(lab, "moved", "geometry.xml")).read()[:700], "...")
+print(sorted(os.listdir("moved")))
+print(open(os.path.join("moved", "geometry.xml")).read()[:700], "...")
 """),
     md(r"""
 ## 2 · Reading them
@@ -113,7 +114,7 @@ swapped). The geometry read back describes the same rays as the one the scan was
     code(r"""
 from grainlab.io import read_projections, read_rtk_geometry
 
-moved_dir = os.path.join(lab, "moved")
+moved_dir = "moved"
 p4 = read_projections(os.path.join(moved_dir, "proj_*.tif"), flat=os.path.join(moved_dir, "flat.tif"),
                       dark=os.path.join(moved_dir, "dark.tif"))
 g4 = read_rtk_geometry(os.path.join(moved_dir, "geometry.xml"), p4.shape[1:], pixel)
@@ -140,12 +141,12 @@ both are cached, and the volume and labels are written as Fiji stacks.
 from grainlab.ddpc import pipeline
 from grainlab.plotting import plot_reconstruction
 
-ref_dir = os.path.join(lab, "reference")
+ref_dir = "reference"
 p_ref, g_ref = pipeline.load_state(os.path.join(ref_dir, "proj_*.tif"), os.path.join(ref_dir, "geometry.xml"),
                                    pixel_size=pixel, flat=os.path.join(ref_dir, "flat.tif"),
                                    dark=os.path.join(ref_dir, "dark.tif"))
 grid = reconstruction_grid(config)
-work = os.path.join(lab, "results")
+work = "results"
 os.makedirs(work)
 reference = pipeline.reference_from_scan(p_ref, g_ref, grid.shape, h, workdir=work, n_grains=config.n_grains,
                                          container=True, air_columns=config.air_columns, log=print)
@@ -167,7 +168,7 @@ figure.
     code(r"""
 res = pipeline.measure(reference.grains, g4, p4, container=reference.container_index)
 print(res.message, "after", res.iterations, "iterations;", {s: res.status.count(s) for s in set(res.status)})
-files = pipeline.write_results(work, res, reference.grains, g4, p4)
+files = pipeline.write_results("results", res, reference.grains, g4, p4)
 print(json.dumps(files, indent=1))
 with open(files["csv"]) as f:
     for line in f.readlines()[:4]:
@@ -211,7 +212,7 @@ cmd = [sys.executable, "-m", "grainlab.cli", "ddpc", "correlate",
        "--voxel-size", str(h), "--container",
        "--projections", os.path.join(moved_dir, "proj_*.tif"), "--geometry", os.path.join(moved_dir, "geometry.xml"),
        "--pixel-size", str(pixel), "--flat", os.path.join(moved_dir, "flat.tif"), "--dark", os.path.join(moved_dir, "dark.tif"),
-       "--output", os.path.join(lab, "cli-results"), "--quiet"]
+       "--output", "cli-results", "--quiet"]
 print("grainlab ddpc correlate " + " ".join(cmd[5:]))
 run = subprocess.run(cmd, capture_output=True, text=True)
 print(run.stderr, run.stdout)
@@ -226,7 +227,7 @@ step. Here the second state adds a further small motion.
 """),
     code(r"""
 moved2 = moved.rigid_motion([0.02, -0.05, 0.03])
-folder = os.path.join(lab, "moved2")
+folder = "moved2"
 os.makedirs(folder)
 scan = sc.Scanner(geometries["moved"], i0=config.i0, frames=config.frames, voxel_size=h,
                   subrays=config.scan_subrays).scan(moved2, rng, intensity=0.99)
@@ -257,13 +258,14 @@ geometry = "moved2/geometry.xml"
 flat = "moved2/flat.tif"
 dark = "moved2/dark.tif"
 '''
-with open(os.path.join(lab, "creep.toml"), "w") as f:
+with open("creep.toml", "w") as f:
     f.write(config_text)
-run = subprocess.run([sys.executable, "-m", "grainlab.cli", "ddpc", "track", os.path.join(lab, "creep.toml"), "--quiet"],
+run = subprocess.run([sys.executable, "-m", "grainlab.cli", "ddpc", "track", "creep.toml", "--quiet"],
                      capture_output=True, text=True)
-print(run.stderr, run.stdout)
+summary = json.loads(run.stdout)
+print(run.stderr, {k: v for k, v in summary.items() if k != "output"})     # output: the folder, absolute
 from grainlab.io import read_table_csv
-track = read_table_csv(os.path.join(lab, "series", "track.csv"))
+track = read_table_csv(os.path.join("series", "track.csv"))
 step2 = np.array(track["step"]) == 2
 print("step 2, incremental translation [mm] over the grains: mean",
       np.round([np.mean(np.asarray(track[c])[step2][:-1]) for c in ("inc_u_x", "inc_u_y", "inc_u_z")], 4),
