@@ -38,7 +38,7 @@ from ..tomo.reconstruction import air_offset, discrepancy_target, noise_sigma, r
 from ..tomo.segmentation import Segmentation, quality, segment
 from ..tomo.volume import Volume
 from .baselines import global_shift, id_track, volume_registration
-from .correlate import correlate
+from . import pipeline
 
 __all__ = ["ExperimentConfig", "run_experiment", "load_reference", "measure", "motion_table", "tables_markdown",
            "refer_to_centres", "syringe_sample", "reconstruction_grid", "THESIS_TABLES"]
@@ -157,23 +157,10 @@ def motion_table(q, voxel_size: float) -> dict:
 def measure(grains, geometry, projections, sigma: float | None, container: int | None = None,
             max_iterations: int = 60, q0=None, subrays: int = 1, method: str = "jacobs",
             jacobian: str = "secant"):
-    """D-DPC from q0 (default 0) in two passes: translations only (rotations held), then all
-    dofs.  A poor start is mostly a translation; letting rotations move before the grains sit
-    near their footprints invites secondary minima (Fig. 2.11).  ``container``: index of an
-    axisymmetric container body whose rotation about e_y (its axis) is held."""
-    n = grains.n_grains
-    hold = np.zeros((n, 6), dtype=bool)
-    if container is not None:
-        hold[container, 4] = True
-    first = correlate(grains, geometry, projections, q0=q0, sigma=sigma, max_iterations=max_iterations,
-                      fixed=hold | np.array([False, False, False, True, True, True]), subrays=subrays,
-                      method=method, jacobian=jacobian)
-    second = correlate(grains, geometry, projections, q0=first.q, sigma=sigma, max_iterations=max_iterations,
-                       fixed=hold, subrays=subrays, method=method, jacobian=jacobian)
-    second.timing["first_pass_seconds"] = first.seconds
-    second.timing["first_pass_iterations"] = first.iterations
-    second.seconds += first.seconds
-    return second
+    """D-DPC from q0 (default 0) in two passes, translations first, with the experiment's
+    positional arguments: :func:`grainlab.ddpc.pipeline.measure`."""
+    return pipeline.measure(grains, geometry, projections, q0=q0, sigma=sigma, container=container,
+                            max_iterations=max_iterations, subrays=subrays, method=method, jacobian=jacobian)
 
 
 def refer_to_centres(q, from_centres, to_centres) -> np.ndarray:

@@ -84,7 +84,8 @@ class BlockJacobian:
         nd, t = self.dofs, int(translations)
         v = np.asarray(axes, dtype=np.float64)
         values = self.values.copy()
-        for g in range(self.n_grains):
+        # only the grains whose axes are not the coordinate axes change
+        for g in np.flatnonzero(np.any(v != np.eye(nd - t), axis=(1, 2))):
             block = values[self.offsets[g]:self.offsets[g + 1]].reshape(-1, nd)
             block[:, t:] = block[:, t:] @ v[g]
         return BlockJacobian(self.footprints, self.offsets, values, self.projection_shape, nd)

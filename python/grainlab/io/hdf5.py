@@ -15,13 +15,13 @@ opening it for writing.
 from __future__ import annotations
 
 import json
-import os
 
 import h5py
 import numpy as np
 
 from ..tomo import geometry as geom
 from ..tomo.volume import Volume
+from .atomic import check_target
 
 _IDEAL = {"Parallel2D": geom.Parallel2D, "Fan2D": geom.Fan2D, "Parallel3D": geom.Parallel3D,
           "ConeBeam3D": geom.ConeBeam3D}
@@ -51,8 +51,7 @@ def geometry_from_group(group: h5py.Group) -> geom.Geometry:
 
 
 def _check_target(path, overwrite: bool) -> None:
-    if os.path.exists(path) and not overwrite:
-        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
+    check_target(path, overwrite)
 
 
 def save_projections(path, projections, geometry: geom.Geometry, volume: Volume | None = None,

@@ -301,6 +301,7 @@ def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int =
         ax, e0 = reprojection(x)
         eps = [e0]
     stopped = "iterations"
+    at_cap = None                   # epsilon predicted at the cap when the target is out of reach
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -327,7 +328,8 @@ def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int =
             if target is not None and eps[-1] <= target:
                 stopped = "target"
                 break
-            if target is not None and _out_of_reach(eps, target, int(iterations)) is not None:
+            at_cap = None if target is None else _out_of_reach(eps, target, int(iterations))
+            if at_cap is not None:
                 stopped = "unreachable"
                 break
             if eps[-2] - eps[-1] < stall * eps[-2]:
@@ -338,16 +340,15 @@ def sart(projections, geometry: Geometry, volume_like: Volume, iterations: int =
     if checkpoint is not None:
         _save_checkpoint(checkpoint, x, eps, it, fingerprint)
     return SartResult(Volume(x, grid.voxel_size, grid.origin), eps, it, stopped, time.perf_counter() - t0,
-                      _stop_message(stopped, eps, target, stall, it, int(iterations)))
+                      _stop_message(stopped, eps, target, stall, it, int(iterations), at_cap))
 
 
-def _stop_message(stopped: str, eps: list, target, stall: float, passes: int, cap: int) -> str:
+def _stop_message(stopped: str, eps: list, target, stall: float, passes: int, cap: int, at_cap) -> str:
     e = f"epsilon {100 * eps[-1]:.3g} %"
     goal = "" if target is None else f" (target {100 * target:.3g} %)"
     if stopped == "target":
         return f"reached the discrepancy target: {e}{goal} after {passes} passes"
     if stopped == "unreachable":
-        at_cap = _out_of_reach(eps, target, cap)
         return (f"the target is out of reach: {e} after {passes} passes, and its decay predicts "
                 f"{100 * at_cap:.3g} % at the cap of {cap} passes{goal}; the data hold what no voxel image of this "
                 "model explains (scatter, beam hardening, detector response, motion, a gray-level offset: subtract "
